@@ -1,0 +1,79 @@
+//! `sketchgrasp`: the command-line front door to every part of the project.
+//!
+//! Each subcommand lives in its own module with an `Args` type and a `run` function; `main` only
+//! parses and dispatches, and maps errors to a non-zero exit code.
+
+mod bench;
+mod demo;
+mod detect;
+mod eval;
+mod info;
+mod launch;
+mod record;
+mod replay;
+mod sketch;
+mod train;
+mod world;
+
+use clap::{Parser, Subcommand};
+
+/// Sketch-conditioned robot grasping: draw the object, the robot grasps it.
+#[derive(Parser)]
+#[command(name = "sketchgrasp", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the whole process graph on the shipped model and synthetic scenes.
+    Demo(demo::Args),
+    /// Detect sketch-conditioned grasps in one image.
+    Detect(detect::Args),
+    /// Inspect and encode sketches.
+    #[command(subcommand)]
+    Sketch(sketch::Command),
+    /// Generate and view the synthetic world.
+    #[command(subcommand)]
+    World(world::Command),
+    /// Evaluate grasps the paper's way (rotated Jaccard, P@k, R@k).
+    Eval(eval::Args),
+    /// Train the network with candle.
+    Train(train::Args),
+    /// Spawn and supervise a process graph from a launch file.
+    Launch(launch::Args),
+    /// Record services into an MCAP file.
+    Record(record::Args),
+    /// Replay an MCAP recording into the services.
+    Replay(replay::Args),
+    /// Summarise an MCAP recording.
+    Info(info::Args),
+    /// Benchmarks, side by side with their peers.
+    #[command(subcommand)]
+    Bench(bench::Command),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(args) => demo::run(args),
+        Command::Detect(args) => detect::run(args),
+        Command::Sketch(cmd) => sketch::run(cmd),
+        Command::World(cmd) => world::run(cmd),
+        Command::Eval(args) => eval::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Launch(args) => launch::run(args),
+        Command::Record(args) => record::run(args),
+        Command::Replay(args) => replay::run(args),
+        Command::Info(args) => info::run(args),
+        Command::Bench(cmd) => bench::run(cmd),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

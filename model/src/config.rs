@@ -1,0 +1,313 @@
+//! The architecture config: one TOML file (`model.toml`) beside the weights (`model.safetensors`).
+//!
+//! This is the contract between training (candle) and the runtime (faer). Tensor names in the
+//! safetensors file, all f32 unless noted by the loader:
+//!
+//! | part | names (shapes, PyTorch layout: conv OIHW, linear out×in) |
+//! |---|---|
+//! | trunk | torchvision names, no prefix: `conv1.weight`, `bn1.{weight,bias,running_mean,running_var}`, `layer1.0.conv1.weight`, `layer1.0.downsample.0.weight`, `layer1.0.downsample.1.*`, ... up to `layer3` |
+//! | sketch GCN | `sketch.conv0.lin.{weight [H,4], bias [H]}`, `sketch.conv{1,2,3}.lin.{weight [H,2H], bias}`, `sketch.proj.{weight [C,4H], bias [C]}`, `sketch.bn.{weight,bias,running_mean,running_var} [C]` |
+//! | sketch image variant | `sketch_cnn.` + torchvision trunk names, then `sketch_cnn.proj.{weight [C,Ct], bias}` |
+//! | fusion | `fusion.weight [C, 2C, 1, 1]`: input channels `0..C` multiply `Fc ⊙ Fs`, `C..2C` multiply `Fc` |
+//! | RPN | `rpn.conv.{weight [M,C,3,3], bias}`, `rpn.cls_logits.{weight [A,M,1,1], bias}` (one sigmoid logit per anchor), `rpn.bbox_pred.{weight [4A,M,1,1], bias}` |
+//! | light ROI head | `roi_head.reduce.{weight [R,C,1,1], bias}` (+ReLU), `roi_head.fc6.{weight [F, R·P·P], bias}` (input flattened PyTorch-style, index `(c·P + y)·P + x`), `roi_head.fc7.{weight [F,F], bias}` (+ReLU after each fc), `roi_head.cls_score.{weight [K,F], bias}`, `roi_head.bbox_pred.{weight [4K,F], bias}` |
+//! | layer4 ROI head | `roi_head.layer4.*` (torchvision names after the prefix), global mean pool, then `cls_score`/`bbox_pred` on its channels |
+//!
+//! Conventions fixed here so that both sides agree:
+//! - Input: RGB in [0, 1], normalised with ImageNet mean/std, NHWC.
+//! - Anchors at feature cell (ix, iy): centre `(ix·s + (s−1)/2, iy·s + (s−1)/2)` with `s` the stride
+//!   (16); for ratio `r = h/w` and scale `k`: `w = base·k/√r`, `h = base·k·√r`. Anchor index
+//!   `a = ratio_index · n_scales + scale_index`; RPN channel `a` holds its logit, `4a..4a+4` its deltas.
+//! - Boxes are `(x1, y1, x2, y2)` in input pixels, continuous (no +1). R-CNN deltas `(dx, dy, dw, dh)`
+//!   with weights `rpn.box_weights` and `roi_head.box_weights`; `dw`, `dh` clamped at ln(1000/16).
+//! - Classes: 0 = background, c ∈ 1..=18 ↔ θ = 10°·c mod 180 (θ from the image x axis,
+//!   counter-clockwise on screen). ROI head delta channel `4c..4c+4` belongs to class `c`.
+//! - ROI Align: torchvision `aligned = true` (pixel centres at +0.5), `sampling_ratio` samples per bin
+//!   edge, spatial scale 1/stride.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The whole network.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub trunk: TrunkConfig,
+    pub sketch: SketchEncoderConfig,
+    pub rpn: RpnConfig,
+    pub roi_head: RoiHeadConfig,
+}
+
+/// Block type of a ResNet trunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BlockKind {
+    /// Two 3×3 convolutions (ResNet-18/34).
+    Basic,
+    /// 1×1, 3×3, 1×1 with expansion 4 (ResNet-50), stride on the 3×3 (torchvision v1.5).
+    Bottleneck,
+}
+
+/// A torchvision-style ResNet cut after `layer3` (stride 16).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrunkConfig {
+    pub block: BlockKind,
+    /// Blocks in layer1, layer2, layer3 (ResNet-50: [3, 4, 6]).
+    pub layers: [usize; 3],
+    /// Width of the stem and of layer1's 3×3 convolutions (torchvision: 64); later layers double.
+    pub base_width: usize,
+}
+
+impl TrunkConfig {
+    pub fn resnet50() -> Self {
+        Self {
+            block: BlockKind::Bottleneck,
+            layers: [3, 4, 6],
+            base_width: 64,
+        }
+    }
+    pub fn resnet18(base_width: usize) -> Self {
+        Self {
+            block: BlockKind::Basic,
+            layers: [2, 2, 2],
+            base_width,
+        }
+    }
+    pub fn resnet34(base_width: usize) -> Self {
+        Self {
+            block: BlockKind::Basic,
+            layers: [3, 4, 6],
+            base_width,
+        }
+    }
+    /// Channels of the trunk's output Fc (ResNet-50: 1024).
+    pub fn out_channels(&self) -> usize {
+        let expansion = match self.block {
+            BlockKind::Basic => 1,
+            BlockKind::Bottleneck => 4,
+        };
+        self.base_width * 4 * expansion
+    }
+    /// Total stride of the output (always 16: stem /4, layer2 /2, layer3 /2).
+    pub fn stride(&self) -> usize {
+        16
+    }
+}
+
+/// Which sketch encoder produces Fs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SketchEncoderKind {
+    /// The paper's graph model: RDP → stroke graph → EdgeConv GCN → max pool.
+    Graph,
+    /// The paper's image variant: rasterised sketch → ResNet trunk → global pool → linear.
+    Image,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SketchEncoderConfig {
+    pub kind: SketchEncoderKind,
+    /// GCN hidden width H (paper: 128).
+    pub hidden: usize,
+    /// RDP tolerance on the 0-255 scale (paper: 2.0).
+    pub rdp_epsilon: f32,
+    /// Cap on graph nodes N_s.
+    pub max_nodes: usize,
+    /// Image variant only: the raster side and its trunk.
+    pub raster_size: usize,
+    pub raster_trunk: Option<TrunkConfig>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RpnConfig {
+    /// Channels M of the 3×3 convolution (paper: 512).
+    pub mid_channels: usize,
+    pub anchor_base: f32,
+    pub anchor_scales: Vec<f32>,
+    /// Anchor aspect ratios h/w.
+    pub anchor_ratios: Vec<f32>,
+    pub box_weights: [f32; 4],
+    pub pre_nms_top_n: usize,
+    pub post_nms_top_n: usize,
+    pub nms_threshold: f32,
+    /// Proposals smaller than this (pixels, either side) are dropped.
+    pub min_size: f32,
+}
+
+impl RpnConfig {
+    pub fn num_anchors(&self) -> usize {
+        self.anchor_scales.len() * self.anchor_ratios.len()
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RoiHeadKind {
+    /// 1×1 reduce, two fully connected layers: fits a CPU budget.
+    Light,
+    /// The paper's: ResNet layer4 on each ROI.
+    Layer4,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoiHeadConfig {
+    pub kind: RoiHeadKind,
+    /// ROI Align output side P (7).
+    pub pool_size: usize,
+    pub sampling_ratio: usize,
+    /// Light head: channels R after the 1×1 reduction (256) and width F of the fc layers (1024).
+    pub reduce_channels: usize,
+    pub fc_width: usize,
+    /// K = 19: background + 18 orientation bins of 10°.
+    pub num_classes: usize,
+    pub box_weights: [f32; 4],
+    pub score_threshold: f32,
+    pub nms_threshold: f32,
+    /// Detections kept per image after ranking.
+    pub detections_per_image: usize,
+}
+
+impl ModelConfig {
+    /// The paper's network: ResNet-50 trunk, graph sketch encoder, light ROI head.
+    pub fn paper() -> Self {
+        Self {
+            trunk: TrunkConfig::resnet50(),
+            sketch: SketchEncoderConfig {
+                kind: SketchEncoderKind::Graph,
+                hidden: 128,
+                rdp_epsilon: 2.0,
+                max_nodes: 256,
+                raster_size: 224,
+                raster_trunk: None,
+            },
+            rpn: RpnConfig {
+                mid_channels: 512,
+                anchor_base: 16.0,
+                anchor_scales: vec![2.0, 4.0, 8.0, 16.0, 32.0],
+                anchor_ratios: vec![0.5, 1.0, 2.0],
+                box_weights: [1.0, 1.0, 1.0, 1.0],
+                pre_nms_top_n: 6000,
+                post_nms_top_n: 300,
+                nms_threshold: 0.7,
+                min_size: 1.0,
+            },
+            roi_head: RoiHeadConfig {
+                kind: RoiHeadKind::Light,
+                pool_size: 7,
+                sampling_ratio: 2,
+                reduce_channels: 256,
+                fc_width: 1024,
+                num_classes: 19,
+                box_weights: [10.0, 10.0, 5.0, 5.0],
+                score_threshold: 0.05,
+                nms_threshold: 0.3,
+                detections_per_image: 100,
+            },
+        }
+    }
+
+    /// Channels C of Fc, Fs and the fused map F.
+    pub fn feature_channels(&self) -> usize {
+        self.trunk.out_channels()
+    }
+
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Io(path.display().to_string(), e.to_string()))?;
+        Self::from_toml_str(&text).map_err(|e| match e {
+            ConfigError::Parse(msg) => ConfigError::Parse(format!("{}: {msg}", path.display())),
+            other => other,
+        })
+    }
+
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).expect("a ModelConfig always serialises")
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &str, why: &str| Err(ConfigError::Invalid(format!("{field}: {why}")));
+        if self.trunk.base_width == 0 || self.trunk.layers.contains(&0) {
+            return bad("trunk", "base_width and every layer count must be positive");
+        }
+        if self.sketch.hidden == 0 || self.sketch.max_nodes < 2 {
+            return bad("sketch", "hidden must be positive and max_nodes at least 2");
+        }
+        if self.sketch.kind == SketchEncoderKind::Image && self.sketch.raster_trunk.is_none() {
+            return bad(
+                "sketch.raster_trunk",
+                "the image sketch encoder needs a raster trunk",
+            );
+        }
+        if self.rpn.anchor_scales.is_empty() || self.rpn.anchor_ratios.is_empty() {
+            return bad("rpn", "anchor_scales and anchor_ratios must not be empty");
+        }
+        if self
+            .rpn
+            .anchor_ratios
+            .iter()
+            .chain(&self.rpn.anchor_scales)
+            .any(|v| !(*v > 0.0))
+        {
+            return bad("rpn", "anchor scales and ratios must be positive");
+        }
+        if self.roi_head.num_classes != 19 {
+            return bad(
+                "roi_head.num_classes",
+                "must be 19 (background + 18 orientation bins)",
+            );
+        }
+        if self.roi_head.pool_size == 0 || self.roi_head.sampling_ratio == 0 {
+            return bad("roi_head", "pool_size and sampling_ratio must be positive");
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("cannot read model config {0}: {1}")]
+    Io(String, String),
+    #[error("model config does not parse: {0}")]
+    Parse(String),
+    #[error("model config is invalid: {0}")]
+    Invalid(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_config_round_trips_through_toml() {
+        let config = ModelConfig::paper();
+        let text = config.to_toml_string();
+        assert_eq!(ModelConfig::from_toml_str(&text).unwrap(), config);
+        assert_eq!(config.feature_channels(), 1024);
+        assert_eq!(config.rpn.num_anchors(), 15);
+    }
+
+    #[test]
+    fn unknown_field_is_rejected_by_name() {
+        let text = ModelConfig::paper()
+            .to_toml_string()
+            .replace("[trunk]", "[trunk]\nbogus = 1");
+        let err = ModelConfig::from_toml_str(&text).unwrap_err();
+        assert!(err.to_string().contains("bogus"), "{err}");
+    }
+
+    #[test]
+    fn small_trunks_have_expected_channels() {
+        assert_eq!(TrunkConfig::resnet18(64).out_channels(), 256);
+        assert_eq!(TrunkConfig::resnet18(16).out_channels(), 64);
+    }
+}
