@@ -1,0 +1,1 @@
+//! Helpers for the multi-process end-to-end tests live here; the tests are in tests/.
