@@ -24,6 +24,12 @@
 //!   counter-clockwise on screen). ROI head delta channel `4c..4c+4` belongs to class `c`.
 //! - ROI Align: torchvision `aligned = true` (pixel centres at +0.5), `sampling_ratio` samples per bin
 //!   edge, spatial scale 1/stride.
+//! - Sketch GCN: node features are the (x, y) of the kept points in [0, 1]. The neighbours N(i) of a
+//!   node are its graph neighbours (previous and next point of its stroke) plus itself, so single-point
+//!   strokes still contribute. EdgeConv: `x'ᵢ = max_{j∈N(i)} ReLU(W·[xᵢ ‖ xⱼ − xᵢ] + b)`. Layer 0 maps
+//!   2 → H; layers 1..3 are residual (`x_{l+1} = x_l + EdgeConv_l(x_l)`); the concat `[x0‖x1‖x2‖x3]`
+//!   (4H) goes through `proj` + BN (eval mode, eps 1e-5) + ReLU, then a max over nodes gives Fs (C).
+//! - All BatchNorm layers use eps = 1e-5 and are folded into the preceding conv/linear at load time.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -32,10 +38,20 @@ use std::path::Path;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
+    pub input: InputConfig,
     pub trunk: TrunkConfig,
     pub sketch: SketchEncoderConfig,
     pub rpn: RpnConfig,
     pub roi_head: RoiHeadConfig,
+}
+
+/// The image size the model was trained for; cameras and the demo feed frames of this size.
+/// The network itself is fully convolutional and accepts any size that is a multiple of 16.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputConfig {
+    pub width: usize,
+    pub height: usize,
 }
 
 /// Block type of a ResNet trunk.
@@ -175,6 +191,10 @@ impl ModelConfig {
     /// The paper's network: ResNet-50 trunk, graph sketch encoder, light ROI head.
     pub fn paper() -> Self {
         Self {
+            input: InputConfig {
+                width: 640,
+                height: 480,
+            },
             trunk: TrunkConfig::resnet50(),
             sketch: SketchEncoderConfig {
                 kind: SketchEncoderKind::Graph,
@@ -236,6 +256,9 @@ impl ModelConfig {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |field: &str, why: &str| Err(ConfigError::Invalid(format!("{field}: {why}")));
+        if self.input.width == 0 || self.input.height == 0 {
+            return bad("input", "width and height must be positive");
+        }
         if self.trunk.base_width == 0 || self.trunk.layers.contains(&0) {
             return bad("trunk", "base_width and every layer count must be positive");
         }

@@ -5,3 +5,4 @@
 //! file and the same safetensors names load here and there.
 
 pub mod config;
+pub mod grasp;
