@@ -1,1 +1,6 @@
-//! placeholder
+//! The grasp detector: placeholder while the head lands.
+
+pub mod anchors;
+pub mod boxes;
+pub mod linalg;
+pub mod roi_align;
