@@ -1,0 +1,146 @@
+//! The recorded streams as plain Rust values, independent of shared memory.
+//!
+//! These mirror the `ipc-types` payloads field for field (the recorder converts at its edge), so this
+//! crate can write, read and check recordings without linking iceoryx2. Times are nanoseconds: the
+//! capture time on the Unix epoch (what Foxglove shows), the per-stage stamps on one monotonic clock.
+
+use serde::{Deserialize, Serialize};
+
+/// The header every message carries (DESIGN §2): which frame and query it belongs to, when the frame
+/// was captured, and one stamp triple per stage it has passed through.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    pub frame_seq: u64,
+    pub query_id: u64,
+    /// Capture time of the frame, ns since the Unix epoch.
+    pub capture_time_ns: u64,
+    pub stamps: Vec<StageStamp>,
+}
+
+/// When one stage received its input, finished computing and published its output (monotonic ns).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StageStamp {
+    pub stage: String,
+    pub received_ns: u64,
+    pub computed_ns: u64,
+    pub published_ns: u64,
+}
+
+/// Pinhole intrinsics of the colour camera, in pixels; depth is registered to colour.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+/// One RGB-D frame as the camera publishes it: row-major, RGB8 colour and u16 depth in millimetres.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CameraFrame {
+    pub header: Header,
+    pub width: u32,
+    pub height: u32,
+    pub intrinsics: Intrinsics,
+    /// `height × width × 3` bytes.
+    pub rgb: Vec<u8>,
+    /// `height × width` millimetres, 0 = no reading.
+    pub depth_mm: Vec<u16>,
+}
+
+/// A sketch query: strokes in drawing order, each a polyline of `[x, y]`, y pointing down.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SketchQuery {
+    pub header: Header,
+    pub strokes: Vec<Vec<[f32; 2]>>,
+    /// The category, when the source names one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub word: Option<String>,
+}
+
+/// One detected grasp rectangle (the `model::grasp::Grasp` convention: centre, opening `w`, jaw
+/// size `h`, `theta_deg ∈ [0, 180)` counter-clockwise on screen).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Grasp {
+    pub x: f32,
+    pub y: f32,
+    pub w: f32,
+    pub h: f32,
+    pub theta_deg: f32,
+    pub score: f32,
+}
+
+impl Grasp {
+    /// The four corners in image pixels, in order around the rectangle.
+    pub fn corners(&self) -> [[f32; 2]; 4] {
+        let t = self.theta_deg.to_radians();
+        // Counter-clockwise on screen is -y in image coordinates.
+        let (ux, uy) = (t.cos(), -t.sin());
+        let (vx, vy) = (-uy, ux);
+        let (a, b) = (self.w / 2.0, self.h / 2.0);
+        [
+            [self.x - a * ux - b * vx, self.y - a * uy - b * vy],
+            [self.x + a * ux - b * vx, self.y + a * uy - b * vy],
+            [self.x + a * ux + b * vx, self.y + a * uy + b * vy],
+            [self.x - a * ux + b * vx, self.y - a * uy + b * vy],
+        ]
+    }
+}
+
+/// The detector's ranked top-k grasps for one frame and query.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Detections {
+    pub header: Header,
+    pub grasps: Vec<Grasp>,
+}
+
+/// Element type of a recorded tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DType {
+    F32,
+    U8,
+    U16,
+}
+
+impl DType {
+    pub fn size(self) -> usize {
+        match self {
+            DType::F32 => 4,
+            DType::U8 => 1,
+            DType::U16 => 2,
+        }
+    }
+}
+
+/// A dense tensor (features, activations), little-endian, row-major in `layout` order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tensor {
+    pub header: Header,
+    pub dtype: DType,
+    pub shape: Vec<u32>,
+    /// Axis names in memory order, outermost first, e.g. `"NHWC"`.
+    pub layout: String,
+    pub data: Vec<u8>,
+}
+
+/// Log severity, as `foxglove.Log` numbers it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LogLevel {
+    Debug,
+    Info,
+    Warning,
+    Error,
+    Fatal,
+}
+
+/// One log line from a process.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LogLine {
+    pub time_ns: u64,
+    pub level: LogLevel,
+    pub name: String,
+    pub message: String,
+    pub file: String,
+    pub line: u32,
+}
