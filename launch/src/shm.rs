@@ -1,0 +1,52 @@
+//! Stale iceoryx2 resources: nodes whose process died without cleaning up.
+//!
+//! iceoryx2 keeps a monitor per node; `Node::list` reports a node as `Dead` when its process
+//! is gone, and `try_remove_stale_resources` removes its ports and shared memory, so that a
+//! restarted node (or the next run) does not find half-dead publishers under the same names.
+//! Only nodes under the graph's prefix (`global.prefix`) are touched.
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+
+use crate::error::StartError;
+
+/// What a cleanup pass found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StaleReport {
+    /// Nodes whose process is alive.
+    pub alive: usize,
+    /// Dead nodes whose resources were removed.
+    pub cleaned: usize,
+    /// Dead nodes that could not be cleaned (permissions, another cleaner, version mismatch).
+    pub failed: usize,
+}
+
+/// The iceoryx2 config of a graph: the default with `global.prefix` replaced.
+pub fn config_for_prefix(prefix: &str) -> Result<Config, StartError> {
+    let mut config = Config::default();
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|_| StartError::BadPrefix(prefix.to_string()))?;
+    Ok(config)
+}
+
+/// Removes the resources of every dead iceoryx2 node under `prefix`.
+pub fn clean_stale_resources(prefix: &str) -> Result<StaleReport, StartError> {
+    let config = config_for_prefix(prefix)?;
+    let mut report = StaleReport::default();
+    Node::<ipc::Service>::list(&config, |state| {
+        match state {
+            NodeState::Alive(_) => report.alive += 1,
+            NodeState::Dead(view) => match view.try_remove_stale_resources() {
+                Ok(()) => report.cleaned += 1,
+                Err(_) => report.failed += 1,
+            },
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.failed += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| StartError::StaleCleanup {
+        prefix: prefix.to_string(),
+        message: e.to_string(),
+    })?;
+    Ok(report)
+}
