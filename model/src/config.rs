@@ -279,7 +279,7 @@ impl ModelConfig {
             .anchor_ratios
             .iter()
             .chain(&self.rpn.anchor_scales)
-            .any(|v| !(*v > 0.0))
+            .any(|v| v.is_nan() || *v <= 0.0)
         {
             return bad("rpn", "anchor scales and ratios must be positive");
         }

@@ -1,0 +1,569 @@
+//! 2-D convolution on NHWC tensors, with batch-norm folded in at load time and bias, residual add
+//! and ReLU fused into the epilogue.
+//!
+//! `out[n, y, x, o] = act(b[o] + Σ_{ky,kx,c} in[n, y·sy + ky·dy − py, x·sx + kx·dx − px, c] ·
+//! w[o, c, ky, kx] + res[n, y, x, o])`, taps outside the input reading zero. Output size per axis:
+//! `(H + 2p − d·(k − 1) − 1) / s + 1` (floor), as in PyTorch.
+//!
+//! Fast path ([`ConvAlgo`], chosen once at construction): the output pixels are cut into row blocks;
+//! each block is one GEMM `patch (R × K) · W (K × O)` with `K = kh·kw·C` (a 1×1/1 convolution reads
+//! its input rows in place, anything else gathers an im2col patch into a per-thread scratch buffer),
+//! followed by the epilogue while the block is still in cache. Blocks run in parallel. Folding BN:
+//! `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`.
+
+use super::{for_each_block, SyncPtr};
+use crate::tensor::{Nhwc, ShapeError, TensorView, TensorViewMut};
+use faer::prelude::ReborrowMut;
+use faer::{Accum, MatMut, MatRef, Par};
+use std::cell::RefCell;
+
+/// Geometry of a convolution: `[vertical, horizontal]` pairs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dParams {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub kernel: [usize; 2],
+    pub stride: [usize; 2],
+    pub padding: [usize; 2],
+    pub dilation: [usize; 2],
+}
+
+impl Conv2dParams {
+    /// A square `k × k` convolution with stride 1, no padding, no dilation.
+    pub fn new(in_channels: usize, out_channels: usize, k: usize) -> Self {
+        Self {
+            in_channels,
+            out_channels,
+            kernel: [k, k],
+            stride: [1, 1],
+            padding: [0, 0],
+            dilation: [1, 1],
+        }
+    }
+    pub fn stride(mut self, s: usize) -> Self {
+        self.stride = [s, s];
+        self
+    }
+    pub fn padding(mut self, p: usize) -> Self {
+        self.padding = [p, p];
+        self
+    }
+    pub fn dilation(mut self, d: usize) -> Self {
+        self.dilation = [d, d];
+        self
+    }
+    /// Weight elements `O·C·kh·kw`.
+    pub fn weight_len(&self) -> usize {
+        self.out_channels * self.in_channels * self.kernel[0] * self.kernel[1]
+    }
+    /// Multiply-accumulates for one output of shape `out`.
+    pub fn macs(&self, out: Nhwc) -> u64 {
+        out.len() as u64 * (self.in_channels * self.kernel[0] * self.kernel[1]) as u64
+    }
+    fn validate(&self) -> Result<(), ShapeError> {
+        let bad = |why: &str| {
+            Err(ShapeError::Invalid {
+                op: "conv2d",
+                why: format!("{why} ({self:?})"),
+            })
+        };
+        if self.in_channels == 0 || self.out_channels == 0 {
+            return bad("channel counts must be positive");
+        }
+        if self.kernel.contains(&0) || self.stride.contains(&0) || self.dilation.contains(&0) {
+            return bad("kernel, stride and dilation must be positive");
+        }
+        Ok(())
+    }
+    /// Output shape for an input shape, or why there is none.
+    pub fn output_shape(&self, input: Nhwc) -> Result<Nhwc, ShapeError> {
+        self.validate()?;
+        if input.c != self.in_channels {
+            return Err(ShapeError::mismatch(
+                "conv2d",
+                "input channels",
+                self.in_channels,
+                input.c,
+            ));
+        }
+        let axis = |size: usize, a: usize| -> Result<usize, ShapeError> {
+            let span = self.dilation[a] * (self.kernel[a] - 1) + 1;
+            let padded = size + 2 * self.padding[a];
+            if padded < span {
+                return Err(ShapeError::Invalid {
+                    op: "conv2d",
+                    why: format!(
+                        "input {input} is smaller than the kernel's span {span} after padding"
+                    ),
+                });
+            }
+            Ok((padded - span) / self.stride[a] + 1)
+        };
+        Ok(Nhwc::new(
+            input.n,
+            axis(input.h, 0)?,
+            axis(input.w, 1)?,
+            self.out_channels,
+        ))
+    }
+}
+
+/// Inference-mode batch norm: `y = (x − μ)/√(σ² + ε)·γ + β`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BatchNorm {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub running_mean: Vec<f32>,
+    pub running_var: Vec<f32>,
+    pub eps: f32,
+}
+
+impl BatchNorm {
+    /// Per-channel `(scale, shift)` with `y = x·scale + shift`.
+    pub fn scale_shift(&self) -> (Vec<f32>, Vec<f32>) {
+        let scale: Vec<f32> = (0..self.weight.len())
+            .map(|c| {
+                (self.weight[c] as f64 / (self.running_var[c] as f64 + self.eps as f64).sqrt())
+                    as f32
+            })
+            .collect();
+        let shift = (0..self.weight.len())
+            .map(|c| self.bias[c] - self.running_mean[c] * scale[c])
+            .collect();
+        (scale, shift)
+    }
+    pub fn channels(&self) -> usize {
+        self.weight.len()
+    }
+    fn check(&self, channels: usize, op: &'static str) -> Result<(), ShapeError> {
+        for (what, v) in [
+            ("batch-norm weight length", &self.weight),
+            ("batch-norm bias length", &self.bias),
+            ("batch-norm running_mean length", &self.running_mean),
+            ("batch-norm running_var length", &self.running_var),
+        ] {
+            if v.len() != channels {
+                return Err(ShapeError::mismatch(op, what, channels, v.len()));
+            }
+        }
+        Ok(())
+    }
+    /// Reference: applies the normalisation in place to an NHWC tensor.
+    pub fn apply_reference(&self, mut t: TensorViewMut<'_>) -> Result<(), ShapeError> {
+        self.check(t.shape().c, "batch_norm")?;
+        let c = t.shape().c;
+        for (i, v) in t.data_mut().iter_mut().enumerate() {
+            let ch = i % c;
+            let x = (*v as f64 - self.running_mean[ch] as f64)
+                / (self.running_var[ch] as f64 + self.eps as f64).sqrt();
+            *v = (x * self.weight[ch] as f64 + self.bias[ch] as f64) as f32;
+        }
+        Ok(())
+    }
+}
+
+/// What happens to a convolution's accumulator before it is stored (after the bias).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Epilogue<'a> {
+    /// Added after the bias (a ResNet block's shortcut); same shape as the output.
+    pub residual: Option<TensorView<'a>>,
+    /// ReLU last, after the residual add.
+    pub relu: bool,
+}
+
+impl<'a> Epilogue<'a> {
+    pub const NONE: Epilogue<'static> = Epilogue {
+        residual: None,
+        relu: false,
+    };
+    pub const RELU: Epilogue<'static> = Epilogue {
+        residual: None,
+        relu: true,
+    };
+    /// `relu(conv + residual)`, the end of a ResNet block.
+    pub fn residual_relu(residual: TensorView<'a>) -> Self {
+        Self {
+            residual: Some(residual),
+            relu: true,
+        }
+    }
+}
+
+/// How the fast path computes a convolution; fixed at construction from the geometry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvAlgo {
+    /// 1×1, stride 1, no padding: the input rows are the GEMM's left operand, read in place.
+    Gemm1x1,
+    /// Anything else: im2col patch per row block, then one GEMM.
+    Im2col,
+}
+
+/// A convolution with BN (if any) folded into its weights and bias.
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    params: Conv2dParams,
+    /// Folded weights in GEMM layout: row `(ky·kw + kx)·C + c`, column `o` (`K × O`, row-major).
+    weight_kxo: Vec<f32>,
+    bias: Vec<f32>,
+    algo: ConvAlgo,
+}
+
+thread_local! {
+    // im2col scratch per worker thread, reused across calls so the hot path does not allocate.
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+impl Conv2d {
+    /// Builds from PyTorch-layout weights `[O, C, kh, kw]`, an optional bias `[O]` and an optional
+    /// batch norm over the `O` outputs, folded in here.
+    pub fn new(
+        params: Conv2dParams,
+        weight_oihw: &[f32],
+        bias: Option<&[f32]>,
+        bn: Option<&BatchNorm>,
+    ) -> Result<Self, ShapeError> {
+        params.validate()?;
+        if weight_oihw.len() != params.weight_len() {
+            return Err(ShapeError::mismatch(
+                "conv2d",
+                "weight length",
+                format!(
+                    "{} (= {}×{}×{}×{})",
+                    params.weight_len(),
+                    params.out_channels,
+                    params.in_channels,
+                    params.kernel[0],
+                    params.kernel[1]
+                ),
+                weight_oihw.len(),
+            ));
+        }
+        let o_n = params.out_channels;
+        let mut b = match bias {
+            Some(b) if b.len() != o_n => {
+                return Err(ShapeError::mismatch("conv2d", "bias length", o_n, b.len()))
+            }
+            Some(b) => b.to_vec(),
+            None => vec![0.0; o_n],
+        };
+        let mut scale = vec![1.0f32; o_n];
+        if let Some(bn) = bn {
+            bn.check(o_n, "conv2d")?;
+            let (s, shift) = bn.scale_shift();
+            for o in 0..o_n {
+                b[o] = b[o] * s[o] + shift[o];
+            }
+            scale = s;
+        }
+        let (c_n, kh, kw) = (params.in_channels, params.kernel[0], params.kernel[1]);
+        let k_n = kh * kw * c_n;
+        let mut weight_kxo = vec![0.0f32; k_n * o_n];
+        for o in 0..o_n {
+            for c in 0..c_n {
+                for ky in 0..kh {
+                    for kx in 0..kw {
+                        let src = ((o * c_n + c) * kh + ky) * kw + kx;
+                        let row = (ky * kw + kx) * c_n + c;
+                        weight_kxo[row * o_n + o] = weight_oihw[src] * scale[o];
+                    }
+                }
+            }
+        }
+        let algo = if params.kernel == [1, 1] && params.stride == [1, 1] && params.padding == [0, 0]
+        {
+            ConvAlgo::Gemm1x1
+        } else {
+            ConvAlgo::Im2col
+        };
+        Ok(Self {
+            params,
+            weight_kxo,
+            bias: b,
+            algo,
+        })
+    }
+
+    pub fn params(&self) -> &Conv2dParams {
+        &self.params
+    }
+    pub fn algo(&self) -> ConvAlgo {
+        self.algo
+    }
+    /// The folded bias.
+    pub fn bias(&self) -> &[f32] {
+        &self.bias
+    }
+    /// The folded weights back in PyTorch layout `[O, C, kh, kw]`.
+    pub fn weight_oihw(&self) -> Vec<f32> {
+        let p = &self.params;
+        let (o_n, c_n, kh, kw) = (p.out_channels, p.in_channels, p.kernel[0], p.kernel[1]);
+        let mut w = vec![0.0; p.weight_len()];
+        for o in 0..o_n {
+            for c in 0..c_n {
+                for ky in 0..kh {
+                    for kx in 0..kw {
+                        w[((o * c_n + c) * kh + ky) * kw + kx] =
+                            self.weight_kxo[((ky * kw + kx) * c_n + c) * o_n + o];
+                    }
+                }
+            }
+        }
+        w
+    }
+    pub fn output_shape(&self, input: Nhwc) -> Result<Nhwc, ShapeError> {
+        self.params.output_shape(input)
+    }
+
+    fn check_io(
+        &self,
+        input: Nhwc,
+        output: Nhwc,
+        epilogue: &Epilogue<'_>,
+    ) -> Result<(), ShapeError> {
+        let want = self.output_shape(input)?;
+        if output != want {
+            return Err(ShapeError::mismatch("conv2d", "output shape", want, output));
+        }
+        if let Some(r) = epilogue.residual {
+            if r.shape() != want {
+                return Err(ShapeError::mismatch(
+                    "conv2d",
+                    "residual shape",
+                    want,
+                    r.shape(),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The fast path: blocked GEMMs on faer with the epilogue fused per block.
+    pub fn forward(
+        &self,
+        input: TensorView<'_>,
+        mut output: TensorViewMut<'_>,
+        epilogue: Epilogue<'_>,
+        par: Par,
+    ) -> Result<(), ShapeError> {
+        let (is, os) = (input.shape(), output.shape());
+        self.check_io(is, os, &epilogue)?;
+        let rows = os.rows();
+        let (k_n, o_n) = (self.weight_kxo.len() / os.c, os.c);
+        let block = block_rows(rows, k_n, par.degree());
+        let blocks = rows.div_ceil(block);
+        let out = SyncPtr(output.data_mut().as_mut_ptr());
+        let rhs = MatRef::from_row_major_slice(&self.weight_kxo, k_n, o_n);
+        for_each_block(blocks, par, |b| {
+            let r0 = b * block;
+            let len = block.min(rows - r0);
+            // SAFETY: block `b` owns output rows r0..r0+len, disjoint from every other block and in
+            // bounds since r0 + len <= rows and the output holds rows·O elements (checked above).
+            let dst = unsafe { out.slice(r0 * o_n, len * o_n) };
+            let mut dst_mat = MatMut::from_row_major_slice_mut(dst, len, o_n);
+            match self.algo {
+                ConvAlgo::Gemm1x1 => {
+                    let lhs = MatRef::from_row_major_slice(
+                        &input.data()[r0 * is.c..(r0 + len) * is.c],
+                        len,
+                        is.c,
+                    );
+                    faer::linalg::matmul::matmul(
+                        dst_mat.rb_mut(),
+                        Accum::Replace,
+                        lhs,
+                        rhs,
+                        1.0,
+                        Par::Seq,
+                    );
+                }
+                ConvAlgo::Im2col => SCRATCH.with(|s| {
+                    let mut s = s.borrow_mut();
+                    if s.len() < len * k_n {
+                        s.resize(len * k_n, 0.0);
+                    }
+                    let patch = &mut s[..len * k_n];
+                    self.im2col(input, os, r0, len, patch);
+                    let lhs = MatRef::from_row_major_slice(patch, len, k_n);
+                    faer::linalg::matmul::matmul(
+                        dst_mat.rb_mut(),
+                        Accum::Replace,
+                        lhs,
+                        rhs,
+                        1.0,
+                        Par::Seq,
+                    );
+                }),
+            }
+            let res = epilogue
+                .residual
+                .map(|r| &r.data()[r0 * o_n..(r0 + len) * o_n]);
+            // SAFETY: same disjoint range as above; `dst_mat` is no longer used.
+            let dst = unsafe { out.slice(r0 * o_n, len * o_n) };
+            apply_epilogue(dst, &self.bias, res, epilogue.relu);
+        });
+        Ok(())
+    }
+
+    /// Gathers the receptive fields of output rows `r0..r0+len` into `patch` (`len × K`).
+    fn im2col(&self, input: TensorView<'_>, os: Nhwc, r0: usize, len: usize, patch: &mut [f32]) {
+        let is = input.shape();
+        let p = &self.params;
+        let (c_n, kh, kw) = (is.c, p.kernel[0], p.kernel[1]);
+        let k_n = kh * kw * c_n;
+        let data = input.data();
+        for i in 0..len {
+            let r = r0 + i;
+            let ox = r % os.w;
+            let oy = (r / os.w) % os.h;
+            let n = r / (os.w * os.h);
+            let row = &mut patch[i * k_n..(i + 1) * k_n];
+            for ky in 0..kh {
+                let iy = (oy * p.stride[0] + ky * p.dilation[0]) as isize - p.padding[0] as isize;
+                for kx in 0..kw {
+                    let ix =
+                        (ox * p.stride[1] + kx * p.dilation[1]) as isize - p.padding[1] as isize;
+                    let dst = &mut row[(ky * kw + kx) * c_n..(ky * kw + kx + 1) * c_n];
+                    if iy < 0 || ix < 0 || iy >= is.h as isize || ix >= is.w as isize {
+                        dst.fill(0.0);
+                    } else {
+                        let at = is.index(n, iy as usize, ix as usize, 0);
+                        dst.copy_from_slice(&data[at..at + c_n]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Reference on the folded weights: direct loops, f64 accumulation.
+    pub fn forward_reference(
+        &self,
+        input: TensorView<'_>,
+        mut output: TensorViewMut<'_>,
+        epilogue: Epilogue<'_>,
+    ) -> Result<(), ShapeError> {
+        self.check_io(input.shape(), output.shape(), &epilogue)?;
+        conv2d_reference(
+            input,
+            &self.weight_oihw(),
+            Some(&self.bias),
+            &self.params,
+            output.rb_mut(),
+        )?;
+        let res = epilogue.residual.map(|r| r.data());
+        for (i, v) in output.data_mut().iter_mut().enumerate() {
+            let mut x = *v;
+            if let Some(r) = res {
+                x += r[i];
+            }
+            if epilogue.relu {
+                x = x.max(0.0);
+            }
+            *v = x;
+        }
+        Ok(())
+    }
+}
+
+/// `dst[r, o] = act(dst[r, o] + bias[o] + res[r, o])` over a row-major block.
+fn apply_epilogue(dst: &mut [f32], bias: &[f32], res: Option<&[f32]>, relu: bool) {
+    let o_n = bias.len();
+    match (res, relu) {
+        (Some(res), true) => {
+            for (d, r) in dst.chunks_exact_mut(o_n).zip(res.chunks_exact(o_n)) {
+                for o in 0..o_n {
+                    d[o] = (d[o] + bias[o] + r[o]).max(0.0);
+                }
+            }
+        }
+        (Some(res), false) => {
+            for (d, r) in dst.chunks_exact_mut(o_n).zip(res.chunks_exact(o_n)) {
+                for o in 0..o_n {
+                    d[o] += bias[o] + r[o];
+                }
+            }
+        }
+        (None, true) => {
+            for d in dst.chunks_exact_mut(o_n) {
+                for o in 0..o_n {
+                    d[o] = (d[o] + bias[o]).max(0.0);
+                }
+            }
+        }
+        (None, false) => {
+            for d in dst.chunks_exact_mut(o_n) {
+                for o in 0..o_n {
+                    d[o] += bias[o];
+                }
+            }
+        }
+    }
+}
+
+/// Rows per GEMM block: enough to amortise packing the weights, small enough for the patch to stay
+/// near cache, and enough blocks to keep every thread busy.
+fn block_rows(rows: usize, k: usize, threads: usize) -> usize {
+    const MAX_PATCH: usize = 1 << 19; // floats (2 MiB)
+    let by_cache = (MAX_PATCH / k.max(1)).clamp(128, 2048);
+    let by_balance = rows.div_ceil(4 * threads.max(1)).max(64);
+    by_cache.min(by_balance).min(rows.max(1))
+}
+
+/// Reference convolution, PyTorch weights `[O, C, kh, kw]`, optional bias: direct loops over NHWC
+/// with f64 accumulation. The ground truth the fast path is tested against.
+pub fn conv2d_reference(
+    input: TensorView<'_>,
+    weight_oihw: &[f32],
+    bias: Option<&[f32]>,
+    params: &Conv2dParams,
+    mut output: TensorViewMut<'_>,
+) -> Result<(), ShapeError> {
+    let is = input.shape();
+    let os = params.output_shape(is)?;
+    if output.shape() != os {
+        return Err(ShapeError::mismatch(
+            "conv2d_reference",
+            "output shape",
+            os,
+            output.shape(),
+        ));
+    }
+    if weight_oihw.len() != params.weight_len() {
+        return Err(ShapeError::mismatch(
+            "conv2d_reference",
+            "weight length",
+            params.weight_len(),
+            weight_oihw.len(),
+        ));
+    }
+    let (kh, kw, c_n) = (params.kernel[0], params.kernel[1], is.c);
+    let out = output.data_mut();
+    for n in 0..os.n {
+        for oy in 0..os.h {
+            for ox in 0..os.w {
+                for o in 0..os.c {
+                    let mut acc = bias.map_or(0.0, |b| b[o] as f64);
+                    for ky in 0..kh {
+                        let iy = (oy * params.stride[0] + ky * params.dilation[0]) as isize
+                            - params.padding[0] as isize;
+                        if iy < 0 || iy >= is.h as isize {
+                            continue;
+                        }
+                        for kx in 0..kw {
+                            let ix = (ox * params.stride[1] + kx * params.dilation[1]) as isize
+                                - params.padding[1] as isize;
+                            if ix < 0 || ix >= is.w as isize {
+                                continue;
+                            }
+                            for c in 0..c_n {
+                                let w = weight_oihw[((o * c_n + c) * kh + ky) * kw + kx];
+                                acc += input.at(n, iy as usize, ix as usize, c) as f64 * w as f64;
+                            }
+                        }
+                    }
+                    out[os.index(n, oy, ox, o)] = acc as f32;
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,477 @@
+//! The torchvision-style ResNet trunk cut after `layer3` (stride 16): ResNet-50 bottlenecks for the
+//! paper's image encoder (1024 channels), or ResNet-18/34 basic blocks with any base width for models
+//! small enough to train on a CPU.
+//!
+//! Layout (torchvision v1.5, stride on the 3×3): `conv1` 7×7/2 pad 3 + `bn1` + ReLU, max pool 3×3/2
+//! pad 1, then `layer1..layer3` with strides 1, 2, 2 and widths `base·{1, 2, 4}` (× 4 out for
+//! bottlenecks). A block's shortcut is `downsample.0` (1×1 conv, the block's stride) + `downsample.1`
+//! (BN) whenever the stride or channel count changes. BN is folded into every conv at load; each
+//! block's last conv carries the residual add and ReLU in its epilogue.
+
+use crate::config::{BlockKind, TrunkConfig};
+use crate::ops::{
+    max_pool2d, max_pool2d_reference, BatchNorm, Conv2d, Conv2dParams, Epilogue, Pool2dParams,
+};
+use crate::tensor::{Nhwc, ShapeError, Tensor, TensorView, TensorViewMut};
+use crate::weights::{NamedTensor, Weights, WeightsError};
+use faer::Par;
+use rand::{Rng, SeedableRng};
+use std::sync::Mutex;
+
+/// BN epsilon of every trunk layer (torchvision default).
+pub const BN_EPS: f32 = 1e-5;
+const STEM_POOL: Pool2dParams = Pool2dParams::new(3, 2, 1);
+
+#[derive(Debug)]
+enum Block {
+    Basic {
+        conv1: Conv2d,
+        conv2: Conv2d,
+        downsample: Option<Conv2d>,
+    },
+    Bottleneck {
+        conv1: Conv2d,
+        conv2: Conv2d,
+        conv3: Conv2d,
+        downsample: Option<Conv2d>,
+    },
+}
+
+/// One conv of the trunk as torchvision names it: `{prefix}{conv}.weight` and the BN `{prefix}{bn}.*`.
+struct ConvSpec {
+    conv: String,
+    bn: String,
+    params: Conv2dParams,
+}
+
+/// The trunk's convolutions in order, grouped per block (the stem first), with torchvision names.
+fn layout(config: &TrunkConfig) -> Vec<Vec<ConvSpec>> {
+    let base = config.base_width;
+    let expansion = match config.block {
+        BlockKind::Basic => 1,
+        BlockKind::Bottleneck => 4,
+    };
+    let spec = |conv: String, bn: String, params| ConvSpec { conv, bn, params };
+    let mut out = vec![vec![spec(
+        "conv1".into(),
+        "bn1".into(),
+        Conv2dParams::new(3, base, 7).stride(2).padding(3),
+    )]];
+    let mut in_c = base;
+    for (li, &blocks) in config.layers.iter().enumerate() {
+        let planes = base << li;
+        let stride = if li == 0 { 1 } else { 2 };
+        for bi in 0..blocks {
+            let s = if bi == 0 { stride } else { 1 };
+            let p = format!("layer{}.{bi}.", li + 1);
+            let name = |what: &str| format!("{p}{what}");
+            let mut block = match config.block {
+                BlockKind::Basic => vec![
+                    spec(
+                        name("conv1"),
+                        name("bn1"),
+                        Conv2dParams::new(in_c, planes, 3).stride(s).padding(1),
+                    ),
+                    spec(
+                        name("conv2"),
+                        name("bn2"),
+                        Conv2dParams::new(planes, planes, 3).padding(1),
+                    ),
+                ],
+                BlockKind::Bottleneck => vec![
+                    spec(
+                        name("conv1"),
+                        name("bn1"),
+                        Conv2dParams::new(in_c, planes, 1),
+                    ),
+                    spec(
+                        name("conv2"),
+                        name("bn2"),
+                        Conv2dParams::new(planes, planes, 3).stride(s).padding(1),
+                    ),
+                    spec(
+                        name("conv3"),
+                        name("bn3"),
+                        Conv2dParams::new(planes, planes * expansion, 1),
+                    ),
+                ],
+            };
+            if s != 1 || in_c != planes * expansion {
+                block.push(spec(
+                    name("downsample.0"),
+                    name("downsample.1"),
+                    Conv2dParams::new(in_c, planes * expansion, 1).stride(s),
+                ));
+            }
+            out.push(block);
+            in_c = planes * expansion;
+        }
+    }
+    out
+}
+
+fn oihw(p: &Conv2dParams) -> Vec<usize> {
+    vec![p.out_channels, p.in_channels, p.kernel[0], p.kernel[1]]
+}
+
+/// A ResNet trunk with BN folded in, ready for inference.
+#[derive(Debug)]
+pub struct Trunk {
+    config: TrunkConfig,
+    stem: Conv2d,
+    blocks: Vec<Block>,
+    /// Reused activation buffers (four per forward pass), so repeated calls do not page-fault.
+    buffers: Mutex<Vec<Vec<f32>>>,
+}
+
+impl Trunk {
+    /// Builds from torchvision-named tensors `{prefix}conv1.weight`, ... Takes exactly the trunk's
+    /// tensors from `weights`; call [`Weights::finish`] afterwards to reject leftovers.
+    pub fn new(
+        config: &TrunkConfig,
+        weights: &mut Weights,
+        prefix: &str,
+    ) -> Result<Self, WeightsError> {
+        let mut load = |s: &ConvSpec| -> Result<Conv2d, WeightsError> {
+            let c = s.params.out_channels;
+            let w = weights.take(&format!("{prefix}{}.weight", s.conv), &oihw(&s.params))?;
+            let bn_name = |f: &str| format!("{prefix}{}.{f}", s.bn);
+            let bn = BatchNorm {
+                weight: weights.take(&bn_name("weight"), &[c])?,
+                bias: weights.take(&bn_name("bias"), &[c])?,
+                running_mean: weights.take(&bn_name("running_mean"), &[c])?,
+                running_var: weights.take(&bn_name("running_var"), &[c])?,
+                eps: BN_EPS,
+            };
+            if let Some(v) = bn.running_var.iter().find(|v| v.is_nan() || **v < 0.0) {
+                return Err(WeightsError::Invalid {
+                    name: bn_name("running_var"),
+                    reason: format!("holds {v}; variances must be non-negative"),
+                });
+            }
+            Conv2d::new(s.params, &w, None, Some(&bn)).map_err(|e| WeightsError::Invalid {
+                name: format!("{prefix}{}.weight", s.conv),
+                reason: e.to_string(),
+            })
+        };
+        let mut groups = layout(config).into_iter();
+        let stem = load(&groups.next().expect("layout starts with the stem")[0])?;
+        let mut blocks = Vec::new();
+        for g in groups {
+            let mut convs = g
+                .iter()
+                .map(&mut load)
+                .collect::<Result<Vec<_>, _>>()?
+                .into_iter();
+            let mut next = || convs.next().expect("layout and block kind agree");
+            let block = match config.block {
+                BlockKind::Basic => {
+                    let (conv1, conv2) = (next(), next());
+                    Block::Basic {
+                        conv1,
+                        conv2,
+                        downsample: convs.next(),
+                    }
+                }
+                BlockKind::Bottleneck => {
+                    let (conv1, conv2, conv3) = (next(), next(), next());
+                    Block::Bottleneck {
+                        conv1,
+                        conv2,
+                        conv3,
+                        downsample: convs.next(),
+                    }
+                }
+            };
+            blocks.push(block);
+        }
+        Ok(Self {
+            config: config.clone(),
+            stem,
+            blocks,
+            buffers: Mutex::new(Vec::new()),
+        })
+    }
+
+    /// Seeded He-style random weights with plausible BN statistics, in torchvision names (no prefix).
+    /// The last BN of each block gets a small γ so that the residual stream stays O(1) deep into the
+    /// trunk, as in a trained network.
+    pub fn random_weights(config: &TrunkConfig, seed: u64) -> Vec<NamedTensor> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::new();
+        for group in layout(config) {
+            let last_main = group
+                .iter()
+                .filter(|s| !s.conv.contains("downsample"))
+                .count()
+                - 1;
+            for (i, s) in group.iter().enumerate() {
+                let p = &s.params;
+                let fan_in = (p.in_channels * p.kernel[0] * p.kernel[1]) as f32;
+                let std = (2.0 / fan_in).sqrt();
+                let w = (0..p.weight_len())
+                    .map(|_| std * normal(&mut rng))
+                    .collect();
+                out.push(NamedTensor::new(format!("{}.weight", s.conv), oihw(p), w));
+                let c = p.out_channels;
+                let residual_end =
+                    group.len() > 1 && (i == last_main || s.conv.contains("downsample"));
+                let (g0, g1) = if residual_end { (0.2, 0.5) } else { (0.8, 1.2) };
+                let mut uni = |lo: f32, hi: f32| -> Vec<f32> {
+                    (0..c)
+                        .map(|_| lo + (hi - lo) * rng.random::<f32>())
+                        .collect()
+                };
+                let gamma = uni(g0, g1);
+                let beta = uni(-0.1, 0.1);
+                let mean = uni(-0.1, 0.1);
+                let var = uni(0.8, 1.2);
+                for (f, v) in [
+                    ("weight", gamma),
+                    ("bias", beta),
+                    ("running_mean", mean),
+                    ("running_var", var),
+                ] {
+                    out.push(NamedTensor::new(format!("{}.{f}", s.bn), vec![c], v));
+                }
+            }
+        }
+        out
+    }
+
+    /// A trunk with [`Trunk::random_weights`].
+    pub fn random(config: &TrunkConfig, seed: u64) -> Self {
+        let mut w = Weights::from_tensors("random", Self::random_weights(config, seed))
+            .expect("random weights are well-formed");
+        let t = Self::new(config, &mut w, "").expect("random weights match the layout");
+        w.finish().expect("random weights hold only trunk tensors");
+        t
+    }
+
+    pub fn config(&self) -> &TrunkConfig {
+        &self.config
+    }
+
+    /// The output shape (`H/16`-ish × `W/16`-ish × out channels) for an input shape.
+    pub fn output_shape(&self, input: Nhwc) -> Result<Nhwc, ShapeError> {
+        let mut s = self.stem.output_shape(check_input(input)?)?;
+        s = STEM_POOL.output_shape(s)?;
+        for b in &self.blocks {
+            s = match b {
+                Block::Basic { conv1, conv2, .. } => conv2.output_shape(conv1.output_shape(s)?)?,
+                Block::Bottleneck {
+                    conv1,
+                    conv2,
+                    conv3,
+                    ..
+                } => conv3.output_shape(conv2.output_shape(conv1.output_shape(s)?)?)?,
+            };
+        }
+        Ok(s)
+    }
+
+    /// Multiply-accumulates of one forward pass.
+    pub fn macs(&self, input: Nhwc) -> Result<u64, ShapeError> {
+        let mut total = 0;
+        let mut count = |c: &Conv2d, s: Nhwc| -> Result<Nhwc, ShapeError> {
+            let o = c.output_shape(s)?;
+            total += c.params().macs(o);
+            Ok(o)
+        };
+        let mut s = count(&self.stem, check_input(input)?)?;
+        s = STEM_POOL.output_shape(s)?;
+        for b in &self.blocks {
+            let x = s;
+            s = match b {
+                Block::Basic {
+                    conv1,
+                    conv2,
+                    downsample,
+                } => {
+                    if let Some(d) = downsample {
+                        count(d, x)?;
+                    }
+                    let t = count(conv1, x)?;
+                    count(conv2, t)?
+                }
+                Block::Bottleneck {
+                    conv1,
+                    conv2,
+                    conv3,
+                    downsample,
+                } => {
+                    if let Some(d) = downsample {
+                        count(d, x)?;
+                    }
+                    let t = count(conv1, x)?;
+                    let t = count(conv2, t)?;
+                    count(conv3, t)?
+                }
+            };
+        }
+        Ok(total)
+    }
+
+    /// Fast forward pass: `input` is 1..N × H × W × 3, RGB normalised with ImageNet mean/std.
+    pub fn forward(&self, input: TensorView<'_>, par: Par) -> Result<Tensor, ShapeError> {
+        let mut out = Tensor::zeros(self.output_shape(input.shape())?);
+        self.forward_into(input, out.view_mut(), par)?;
+        Ok(out)
+    }
+
+    /// Fast forward pass into a caller's buffer (e.g. a loaned shared-memory sample).
+    pub fn forward_into(
+        &self,
+        input: TensorView<'_>,
+        output: TensorViewMut<'_>,
+        par: Par,
+    ) -> Result<(), ShapeError> {
+        let want = self.output_shape(input.shape())?;
+        if output.shape() != want {
+            return Err(ShapeError::mismatch(
+                "trunk",
+                "output shape",
+                want,
+                output.shape(),
+            ));
+        }
+        let mut guard = self.buffers.try_lock().ok();
+        let mut local = Vec::new();
+        let bufs: &mut Vec<Vec<f32>> = match guard.as_deref_mut() {
+            Some(b) => b,
+            None => &mut local, // another thread is running this trunk: use private buffers
+        };
+        bufs.resize_with(4, Vec::new);
+        self.run(input, output, par, bufs, false)
+    }
+
+    /// Reference forward pass: the naive op references on the folded weights.
+    pub fn forward_reference(&self, input: TensorView<'_>) -> Result<Tensor, ShapeError> {
+        let mut out = Tensor::zeros(self.output_shape(input.shape())?);
+        let mut bufs = vec![Vec::new(); 4];
+        self.run(input, out.view_mut(), Par::Seq, &mut bufs, true)?;
+        Ok(out)
+    }
+
+    fn run(
+        &self,
+        input: TensorView<'_>,
+        mut output: TensorViewMut<'_>,
+        par: Par,
+        bufs: &mut [Vec<f32>],
+        reference: bool,
+    ) -> Result<(), ShapeError> {
+        let conv = |c: &Conv2d, x: TensorView<'_>, y: TensorViewMut<'_>, e: Epilogue<'_>| {
+            if reference {
+                c.forward_reference(x, y, e)
+            } else {
+                c.forward(x, y, e, par)
+            }
+        };
+        let [a, b, c, d] = bufs else {
+            unreachable!("four buffers")
+        };
+        // Stem into `b`, pool into `a`: `a` then always holds the current activation.
+        let s1 = self.stem.output_shape(input.shape())?;
+        conv(&self.stem, input, view_mut(b, s1), Epilogue::RELU)?;
+        let mut s = STEM_POOL.output_shape(s1)?;
+        if reference {
+            max_pool2d_reference(view(b, s1), view_mut(a, s), STEM_POOL)?;
+        } else {
+            max_pool2d(view(b, s1), view_mut(a, s), STEM_POOL, par)?;
+        }
+        let n_blocks = self.blocks.len();
+        for (i, blk) in self.blocks.iter().enumerate() {
+            let x = s;
+            let last = i + 1 == n_blocks;
+            match blk {
+                Block::Basic {
+                    conv1,
+                    conv2,
+                    downsample,
+                } => {
+                    let t = conv1.output_shape(x)?;
+                    conv(conv1, view(a, x), view_mut(b, t), Epilogue::RELU)?;
+                    s = conv2.output_shape(t)?;
+                    let res = shortcut(downsample, a, x, d, s, &conv)?;
+                    let dst = if last {
+                        output.rb_mut()
+                    } else {
+                        view_mut(c, s)
+                    };
+                    conv(conv2, view(b, t), dst, Epilogue::residual_relu(res))?;
+                    // The block's output (in `c`) becomes the next block's input.
+                    std::mem::swap(a, c);
+                }
+                Block::Bottleneck {
+                    conv1,
+                    conv2,
+                    conv3,
+                    downsample,
+                } => {
+                    let t1 = conv1.output_shape(x)?;
+                    conv(conv1, view(a, x), view_mut(b, t1), Epilogue::RELU)?;
+                    let t2 = conv2.output_shape(t1)?;
+                    conv(conv2, view(b, t1), view_mut(c, t2), Epilogue::RELU)?;
+                    s = conv3.output_shape(t2)?;
+                    let res = shortcut(downsample, a, x, d, s, &conv)?;
+                    // `b` (conv1's output) is free again: the block's output goes there.
+                    let dst = if last {
+                        output.rb_mut()
+                    } else {
+                        view_mut(b, s)
+                    };
+                    conv(conv3, view(c, t2), dst, Epilogue::residual_relu(res))?;
+                    std::mem::swap(a, b);
+                }
+            }
+        }
+        if n_blocks == 0 {
+            output.data_mut().copy_from_slice(view(a, s).data());
+        }
+        Ok(())
+    }
+}
+
+/// The block's shortcut: the input itself, or its 1×1 downsample written into `d`.
+fn shortcut<'a>(
+    downsample: &Option<Conv2d>,
+    a: &'a [f32],
+    x: Nhwc,
+    d: &'a mut Vec<f32>,
+    s: Nhwc,
+    conv: &impl Fn(&Conv2d, TensorView<'_>, TensorViewMut<'_>, Epilogue<'_>) -> Result<(), ShapeError>,
+) -> Result<TensorView<'a>, ShapeError> {
+    match downsample {
+        Some(ds) => {
+            conv(ds, view(a, x), view_mut(d, s), Epilogue::NONE)?;
+            Ok(view(d, s))
+        }
+        None => Ok(view(a, x)),
+    }
+}
+
+fn check_input(input: Nhwc) -> Result<Nhwc, ShapeError> {
+    if input.c != 3 {
+        return Err(ShapeError::mismatch("trunk", "input channels", 3, input.c));
+    }
+    Ok(input)
+}
+
+fn view(buf: &[f32], s: Nhwc) -> TensorView<'_> {
+    TensorView::new(&buf[..s.len()], s).expect("slice has the shape's length")
+}
+
+fn view_mut(buf: &mut Vec<f32>, s: Nhwc) -> TensorViewMut<'_> {
+    if buf.len() < s.len() {
+        buf.resize(s.len(), 0.0);
+    }
+    TensorViewMut::new(&mut buf[..s.len()], s).expect("slice has the shape's length")
+}
+
+/// A standard normal sample (Box-Muller).
+fn normal(rng: &mut impl Rng) -> f32 {
+    let u1: f32 = rng.random::<f32>().max(1e-12);
+    let u2: f32 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}

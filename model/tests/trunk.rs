@@ -1,0 +1,133 @@
+//! Trunk shapes, fast against reference on tiny inputs, loading from safetensors.
+
+mod common;
+use common::*;
+use sketchgrasp_model::config::TrunkConfig;
+use sketchgrasp_model::ops::par_threads;
+use sketchgrasp_model::{save_named, Nhwc, Trunk, Weights, WeightsError};
+
+#[test]
+fn resnet50_has_1024_channels_at_stride_16() {
+    let t = Trunk::random(&TrunkConfig::resnet50(), 1);
+    let s = t.output_shape(Nhwc::new(1, 480, 640, 3)).unwrap();
+    assert_eq!(s, Nhwc::new(1, 30, 40, 1024));
+    let s = t.output_shape(Nhwc::new(1, 720, 1280, 3)).unwrap();
+    assert_eq!(s, Nhwc::new(1, 45, 80, 1024));
+    // 60.2 GMAC at 1280×720 (DESIGN §10) and 20.1 at 640×480.
+    let g = t.macs(Nhwc::new(1, 720, 1280, 3)).unwrap() as f64 / 1e9;
+    assert!((g - 60.2).abs() < 0.1, "{g}");
+    let g = t.macs(Nhwc::new(1, 480, 640, 3)).unwrap() as f64 / 1e9;
+    assert!((g - 20.1).abs() < 0.1, "{g}");
+}
+
+#[test]
+fn resnet50_weights_use_torchvision_names() {
+    let w = Trunk::random_weights(&TrunkConfig::resnet50(), 1);
+    let names: Vec<&str> = w.iter().map(|t| t.name.as_str()).collect();
+    for n in [
+        "conv1.weight",
+        "bn1.running_mean",
+        "layer1.0.conv1.weight",
+        "layer1.0.downsample.0.weight",
+        "layer1.0.downsample.1.running_var",
+        "layer3.5.conv3.weight",
+        "layer3.5.bn3.bias",
+    ] {
+        assert!(names.contains(&n), "{n} missing");
+    }
+    assert!(!names.iter().any(|n| n.starts_with("layer4")));
+    let params: usize = w
+        .iter()
+        .filter(|t| t.name.ends_with("weight") && t.shape.len() == 4)
+        .map(|t| t.data.len())
+        .sum();
+    // torchvision ResNet-50 has 25,557,032 parameters: minus fc (2,049,000), BN affine (53,120) and
+    // layer4's conv weights (14,942,208) leaves the conv weights through layer3.
+    assert_eq!(params, 8_512_704);
+}
+
+#[test]
+fn resnet18_width_multiplier_shapes() {
+    let t = Trunk::random(&TrunkConfig::resnet18(16), 2);
+    let s = t.output_shape(Nhwc::new(2, 64, 96, 3)).unwrap();
+    assert_eq!(s, Nhwc::new(2, 4, 6, 64));
+    let t = Trunk::random(&TrunkConfig::resnet34(8), 2);
+    assert_eq!(
+        t.output_shape(Nhwc::new(1, 33, 47, 3)).unwrap(),
+        Nhwc::new(1, 3, 3, 32)
+    );
+    assert!(t.output_shape(Nhwc::new(1, 32, 32, 4)).is_err());
+}
+
+fn fast_matches_reference(config: TrunkConfig, shape: Nhwc, seed: u64) {
+    let t = Trunk::random(&config, seed);
+    let x = random_tensor(&mut rng(seed), shape);
+    let r = t.forward_reference(x.view()).unwrap();
+    for threads in [1, 2] {
+        let f = t.forward(x.view(), par_threads(threads)).unwrap();
+        assert_eq!(f.shape(), r.shape());
+        let e = max_rel_err(f.data(), r.data());
+        assert!(
+            e < 1e-4,
+            "{config:?} {shape} threads {threads}: rel err {e}"
+        );
+    }
+    // Sane magnitudes from the random initialisation.
+    let m = r.data().iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    assert!(m > 0.05 && m < 1e3, "max |out| = {m}");
+}
+
+#[test]
+fn resnet18_fast_matches_reference() {
+    fast_matches_reference(TrunkConfig::resnet18(8), Nhwc::new(2, 40, 56, 3), 3);
+}
+
+#[test]
+fn bottleneck_fast_matches_reference() {
+    let config = TrunkConfig {
+        block: sketchgrasp_model::config::BlockKind::Bottleneck,
+        layers: [2, 1, 2],
+        base_width: 8,
+    };
+    fast_matches_reference(config, Nhwc::new(1, 35, 50, 3), 4);
+}
+
+#[test]
+fn resnet50_fast_matches_reference_on_a_tiny_image() {
+    fast_matches_reference(TrunkConfig::resnet50(), Nhwc::new(1, 32, 32, 3), 5);
+}
+
+#[test]
+fn trunk_loads_from_a_file_with_prefix_and_reports_leftovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.safetensors");
+    let config = TrunkConfig::resnet18(4);
+    let mut tensors = Trunk::random_weights(&config, 9);
+    for t in &mut tensors {
+        t.name = format!("sketch_cnn.{}", t.name);
+    }
+    tensors.push(sketchgrasp_model::NamedTensor::new(
+        "sketch_cnn.proj.bias",
+        vec![2],
+        vec![0.0; 2],
+    ));
+    save_named(&path, &tensors).unwrap();
+    let mut w = Weights::load(&path).unwrap();
+    let loaded = Trunk::new(&config, &mut w, "sketch_cnn.").unwrap();
+    match w.finish() {
+        Err(WeightsError::Unexpected { names, .. }) => {
+            assert_eq!(names, vec!["sketch_cnn.proj.bias"])
+        }
+        other => panic!("expected leftovers, got {other:?}"),
+    }
+    let x = random_tensor(&mut rng(1), Nhwc::new(1, 32, 32, 3));
+    let a = loaded.forward(x.view(), par_threads(1)).unwrap();
+    let b = Trunk::random(&config, 9)
+        .forward(x.view(), par_threads(1))
+        .unwrap();
+    assert_eq!(a.data(), b.data());
+    // A wrong architecture names the first tensor that does not fit.
+    let mut w = Weights::load(&path).unwrap();
+    let err = Trunk::new(&TrunkConfig::resnet18(8), &mut w, "sketch_cnn.").unwrap_err();
+    assert!(err.to_string().contains("sketch_cnn.conv1.weight"), "{err}");
+}
