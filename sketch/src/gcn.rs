@@ -1,0 +1,441 @@
+//! The paper's graph sketch encoder: four EdgeConv layers over the stroke graph, max-pooled to Fs.
+//!
+//! Per `model::config` (the contract with training), with H hidden and C output channels:
+//!
+//! ```text
+//! x0 = EdgeConv0(p)            p: node (x, y) in [0, 1]            2 → H
+//! x1 = x0 + EdgeConv1(x0)      residual                             H → H
+//! x2 = x1 + EdgeConv2(x1)
+//! x3 = x2 + EdgeConv3(x2)
+//! z  = [x0 ‖ x1 ‖ x2 ‖ x3]                                          4H
+//! Fs = max over nodes of ReLU(BN(proj(z)))                          4H → C, BN eval, eps 1e-5
+//! EdgeConv(x)ᵢ = max_{j ∈ N(i)} ReLU(W·[xᵢ ‖ xⱼ − xᵢ] + b),   N(i) = {i} ∪ graph neighbours
+//! ```
+//!
+//! Tensors (PyTorch layout): `sketch.conv0.lin.{weight [H, 4], bias [H]}`,
+//! `sketch.conv{1,2,3}.lin.{weight [H, 2H], bias [H]}`, `sketch.proj.{weight [C, 4H], bias [C]}`,
+//! `sketch.bn.{weight, bias, running_mean, running_var} [C]`. H = 128, C = 1024 has 626,688
+//! parameters (BN running statistics are buffers, not parameters).
+//!
+//! Two implementations behind one [`GraphSketchEncoder`]:
+//! - [`GraphSketchEncoder::encode_reference`]: literal. Per layer, gather one row `[xᵢ ‖ xⱼ − xᵢ]` per
+//!   (node, neighbour) pair, multiply by Wᵀ with naive loops, ReLU, max per node; BN applied as
+//!   written.
+//! - [`GraphSketchEncoder::encode`]: with `W = [Wa | Wb]`, `W·[xᵢ; xⱼ − xᵢ] = (Wa − Wb)·xᵢ + Wb·xⱼ`,
+//!   so one per-node GEMM `X · [(Wa − Wb)ᵀ | Wbᵀ]` (N × 2H) gives both halves, and since ReLU and `+`
+//!   are monotone, `x'ᵢ = ReLU(Aᵢ + b + max_{j∈N(i)} Bⱼ)`: the gather becomes a max over rows. BN is
+//!   folded into `proj` at load, and the final max over nodes is taken before the bias and ReLU
+//!   (`max_i ReLU(pᵢ + b) = ReLU(max_i pᵢ + b)`). Exact in real arithmetic; in f32 the two agree to
+//!   rounding.
+
+use crate::preprocess::StrokeGraph;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use rand::{Rng, SeedableRng};
+use sketchgrasp_model::config::SketchEncoderConfig;
+use sketchgrasp_model::weights::{NamedTensor, Weights, WeightsError};
+
+/// BatchNorm epsilon fixed by the config contract.
+pub const BN_EPS: f32 = 1e-5;
+
+/// Why a graph cannot be encoded.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum GraphError {
+    #[error("the graph has no nodes")]
+    Empty,
+    #[error("the graph has {nodes} nodes but {ids} stroke ids")]
+    StrokeIds { nodes: usize, ids: usize },
+    #[error("node {node}: coordinate is not finite")]
+    NonFinite { node: usize },
+    #[error("edge {edge} = {from} → {to} names a node outside 0..{nodes}")]
+    EdgeOutOfRange {
+        edge: usize,
+        from: u32,
+        to: u32,
+        nodes: usize,
+    },
+}
+
+/// Names of the GCN's tensors, in the order [`GraphSketchEncoder::tensor_specs`] lists them.
+fn conv_name(l: usize, what: &str) -> String {
+    format!("sketch.conv{l}.lin.{what}")
+}
+
+/// The literal weights, PyTorch layout.
+#[derive(Clone, Debug)]
+struct RawParams {
+    conv_w: [Vec<f32>; 4],
+    conv_b: [Vec<f32>; 4],
+    proj_w: Vec<f32>,
+    proj_b: Vec<f32>,
+    bn_weight: Vec<f32>,
+    bn_bias: Vec<f32>,
+    bn_mean: Vec<f32>,
+    bn_var: Vec<f32>,
+}
+
+/// Reusable buffers for [`GraphSketchEncoder::encode_into`], so the hot path does not allocate
+/// once they have grown to the largest graph seen.
+#[derive(Default, Debug)]
+pub struct Scratch {
+    z: Vec<f32>,
+    ab: Vec<f32>,
+    proj: Vec<f32>,
+}
+
+/// The graph sketch encoder (see the module docs).
+#[derive(Clone, Debug)]
+pub struct GraphSketchEncoder {
+    hidden: usize,
+    channels: usize,
+    raw: RawParams,
+    /// Per layer, `[(Wa − Wb)ᵀ | Wbᵀ]`: d_in × 2H, row-major.
+    fused: [Vec<f32>; 4],
+    /// `proj` with BN folded in: C × 4H, row-major (used transposed).
+    proj_folded: Vec<f32>,
+    proj_bias_folded: Vec<f32>,
+    par: Par,
+}
+
+impl GraphSketchEncoder {
+    /// The tensors the encoder reads, with their shapes.
+    pub fn tensor_specs(hidden: usize, channels: usize) -> Vec<(String, Vec<usize>)> {
+        let h = hidden;
+        let mut v = Vec::new();
+        for l in 0..4 {
+            let d_in = if l == 0 { 2 } else { h };
+            v.push((conv_name(l, "weight"), vec![h, 2 * d_in]));
+            v.push((conv_name(l, "bias"), vec![h]));
+        }
+        v.push(("sketch.proj.weight".into(), vec![channels, 4 * h]));
+        v.push(("sketch.proj.bias".into(), vec![channels]));
+        for what in ["weight", "bias", "running_mean", "running_var"] {
+            v.push((format!("sketch.bn.{what}"), vec![channels]));
+        }
+        v
+    }
+
+    /// Learnable parameters (everything but BN running statistics).
+    pub fn num_parameters(hidden: usize, channels: usize) -> usize {
+        Self::tensor_specs(hidden, channels)
+            .iter()
+            .filter(|(n, _)| !n.contains("running_"))
+            .map(|(_, s)| s.iter().product::<usize>())
+            .sum()
+    }
+
+    /// Takes the `sketch.*` tensors from `weights` (other tensors are left for other parts).
+    pub fn new(
+        config: &SketchEncoderConfig,
+        channels: usize,
+        weights: &mut Weights,
+    ) -> Result<Self, WeightsError> {
+        let h = config.hidden;
+        if h == 0 || channels == 0 {
+            return Err(WeightsError::Invalid {
+                name: "sketch".into(),
+                reason: format!("hidden ({h}) and channels ({channels}) must be positive"),
+            });
+        }
+        let mut take = |name: &str, shape: &[usize]| -> Result<Vec<f32>, WeightsError> {
+            let data = weights.take(name, shape)?;
+            if let Some(k) = data.iter().position(|v| !v.is_finite()) {
+                return Err(WeightsError::Invalid {
+                    name: name.into(),
+                    reason: format!("element {k} is not finite"),
+                });
+            }
+            Ok(data)
+        };
+        let mut conv_w: [Vec<f32>; 4] = Default::default();
+        let mut conv_b: [Vec<f32>; 4] = Default::default();
+        for l in 0..4 {
+            let d_in = if l == 0 { 2 } else { h };
+            conv_w[l] = take(&conv_name(l, "weight"), &[h, 2 * d_in])?;
+            conv_b[l] = take(&conv_name(l, "bias"), &[h])?;
+        }
+        let raw = RawParams {
+            conv_w,
+            conv_b,
+            proj_w: take("sketch.proj.weight", &[channels, 4 * h])?,
+            proj_b: take("sketch.proj.bias", &[channels])?,
+            bn_weight: take("sketch.bn.weight", &[channels])?,
+            bn_bias: take("sketch.bn.bias", &[channels])?,
+            bn_mean: take("sketch.bn.running_mean", &[channels])?,
+            bn_var: take("sketch.bn.running_var", &[channels])?,
+        };
+        if let Some(c) = raw.bn_var.iter().position(|&v| v + BN_EPS <= 0.0) {
+            return Err(WeightsError::Invalid {
+                name: "sketch.bn.running_var".into(),
+                reason: format!(
+                    "element {c} = {} makes var + eps non-positive",
+                    raw.bn_var[c]
+                ),
+            });
+        }
+        Ok(Self::build(h, channels, raw))
+    }
+
+    /// Seeded random weights (PyTorch-default uniform init; BN statistics randomised too, so the
+    /// fold is exercised), as tensors that [`GraphSketchEncoder::new`] and training can load.
+    pub fn random_tensors(hidden: usize, channels: usize, seed: u64) -> Vec<NamedTensor> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        Self::tensor_specs(hidden, channels)
+            .into_iter()
+            .map(|(name, shape)| {
+                let n: usize = shape.iter().product();
+                let fan_in = if name.contains("conv") {
+                    if name.ends_with("weight") {
+                        shape[1]
+                    } else {
+                        // bias: same fan-in as its weight
+                        if name.contains("conv0") {
+                            4
+                        } else {
+                            2 * hidden
+                        }
+                    }
+                } else {
+                    4 * hidden
+                };
+                let bound = 1.0 / (fan_in as f32).sqrt();
+                let (lo, hi) = match name.as_str() {
+                    "sketch.bn.weight" | "sketch.bn.running_var" => (0.5, 1.5),
+                    "sketch.bn.bias" | "sketch.bn.running_mean" => (-0.1, 0.1),
+                    _ => (-bound, bound),
+                };
+                let data = (0..n).map(|_| rng.random_range(lo..hi)).collect();
+                NamedTensor::new(name, shape, data)
+            })
+            .collect()
+    }
+
+    /// An encoder on [`GraphSketchEncoder::random_tensors`].
+    pub fn random(config: &SketchEncoderConfig, channels: usize, seed: u64) -> Self {
+        let tensors = Self::random_tensors(config.hidden, channels, seed);
+        let mut w = Weights::from_tensors("random", tensors).expect("specs are consistent");
+        Self::new(config, channels, &mut w).expect("random weights have the right shapes")
+    }
+
+    fn build(h: usize, channels: usize, raw: RawParams) -> Self {
+        let fused = std::array::from_fn(|l| {
+            let d = if l == 0 { 2 } else { h };
+            let w = &raw.conv_w[l];
+            let mut m = vec![0.0; d * 2 * h];
+            for c in 0..h {
+                for k in 0..d {
+                    let (wa, wb) = (w[c * 2 * d + k], w[c * 2 * d + d + k]);
+                    m[k * 2 * h + c] = wa - wb;
+                    m[k * 2 * h + h + c] = wb;
+                }
+            }
+            m
+        });
+        let k = 4 * h;
+        let mut proj_folded = raw.proj_w.clone();
+        let mut proj_bias_folded = vec![0.0; channels];
+        for c in 0..channels {
+            let s = raw.bn_weight[c] / (raw.bn_var[c] + BN_EPS).sqrt();
+            for v in &mut proj_folded[c * k..(c + 1) * k] {
+                *v *= s;
+            }
+            proj_bias_folded[c] = (raw.proj_b[c] - raw.bn_mean[c]) * s + raw.bn_bias[c];
+        }
+        Self {
+            hidden: h,
+            channels,
+            raw,
+            fused,
+            proj_folded,
+            proj_bias_folded,
+            par: Par::Seq,
+        }
+    }
+
+    /// Fs length C.
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+    pub fn hidden(&self) -> usize {
+        self.hidden
+    }
+
+    /// Parallelism of the GEMMs (default: single thread).
+    pub fn with_parallelism(mut self, par: Par) -> Self {
+        self.par = par;
+        self
+    }
+
+    /// Fs for one graph (fast path).
+    pub fn encode(&self, graph: &StrokeGraph) -> Result<Vec<f32>, GraphError> {
+        let mut out = vec![0.0; self.channels];
+        self.encode_into(graph, &mut Scratch::default(), &mut out)?;
+        Ok(out)
+    }
+
+    /// Fs into `out` (length C), reusing `scratch`.
+    pub fn encode_into(
+        &self,
+        graph: &StrokeGraph,
+        scratch: &mut Scratch,
+        out: &mut [f32],
+    ) -> Result<(), GraphError> {
+        assert_eq!(out.len(), self.channels, "Fs buffer must have C elements");
+        validate_graph(graph)?;
+        let nb = graph.neighbours();
+        let n = graph.num_nodes();
+        let h = self.hidden;
+        let width = 4 * h;
+        scratch.z.resize(n * width, 0.0);
+        scratch.ab.resize(n * 2 * h, 0.0);
+        let pts: Vec<f32> = graph.nodes.iter().flatten().copied().collect();
+        for l in 0..4 {
+            let bias = &self.raw.conv_b[l];
+            {
+                // x_{l-1} is the column block (l-1)·H..l·H of z (the points for layer 0).
+                let input = if l == 0 {
+                    MatRef::from_row_major_slice(&pts, n, 2)
+                } else {
+                    MatRef::from_row_major_slice(&scratch.z, n, width).subcols((l - 1) * h, h)
+                };
+                let d = input.ncols();
+                let m = MatRef::from_row_major_slice(&self.fused[l], d, 2 * h);
+                let ab = MatMut::from_row_major_slice_mut(&mut scratch.ab, n, 2 * h);
+                matmul(ab, Accum::Replace, input, m, 1.0, self.par);
+            }
+            let ab = &scratch.ab;
+            let z = &mut scratch.z;
+            for i in 0..n {
+                let a = &ab[i * 2 * h..i * 2 * h + h];
+                let row = i * width + l * h;
+                for c in 0..h {
+                    // N(i) includes i itself, so the max is never empty.
+                    let mut m = f32::NEG_INFINITY;
+                    for &j in nb.of(i) {
+                        m = m.max(ab[j as usize * 2 * h + h + c]);
+                    }
+                    let e = (a[c] + bias[c] + m).max(0.0);
+                    z[row + c] = if l == 0 { e } else { z[row - h + c] + e };
+                }
+            }
+        }
+        // Projection (BN folded), max over nodes, then bias and ReLU.
+        scratch.proj.resize(n * self.channels, 0.0);
+        {
+            let zm = MatRef::from_row_major_slice(&scratch.z, n, width);
+            let wt =
+                MatRef::from_row_major_slice(&self.proj_folded, self.channels, width).transpose();
+            let p = MatMut::from_row_major_slice_mut(&mut scratch.proj, n, self.channels);
+            matmul(p, Accum::Replace, zm, wt, 1.0, self.par);
+        }
+        let c_n = self.channels;
+        out.copy_from_slice(&scratch.proj[..c_n]);
+        for row in scratch.proj.chunks_exact(c_n).skip(1) {
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o = o.max(v);
+            }
+        }
+        for (o, b) in out.iter_mut().zip(&self.proj_bias_folded) {
+            *o = (*o + b).max(0.0);
+        }
+        Ok(())
+    }
+
+    /// Fs the literal way (the reference for [`GraphSketchEncoder::encode`]): gather
+    /// `[xᵢ ‖ xⱼ − xᵢ]` per (node, neighbour), naive GEMM with Wᵀ, ReLU, max; BN as written.
+    pub fn encode_reference(&self, graph: &StrokeGraph) -> Result<Vec<f32>, GraphError> {
+        validate_graph(graph)?;
+        let nb = graph.neighbours();
+        let n = graph.num_nodes();
+        let h = self.hidden;
+        let mut x: Vec<Vec<f32>> = graph.nodes.iter().map(|p| p.to_vec()).collect();
+        let mut concat: Vec<Vec<f32>> = vec![Vec::with_capacity(4 * h); n];
+        for l in 0..4 {
+            let d = x[0].len();
+            let (w, b) = (&self.raw.conv_w[l], &self.raw.conv_b[l]);
+            // Gather: one row per (i, j) pair.
+            let mut rows: Vec<(usize, Vec<f32>)> = Vec::new();
+            for i in 0..n {
+                for &j in nb.of(i) {
+                    let j = j as usize;
+                    let mut e = x[i].clone();
+                    e.extend((0..d).map(|k| x[j][k] - x[i][k]));
+                    rows.push((i, e));
+                }
+            }
+            // GEMM + ReLU + max per node.
+            let mut y = vec![vec![f32::NEG_INFINITY; h]; n];
+            for (i, e) in &rows {
+                for c in 0..h {
+                    let mut acc = b[c];
+                    for k in 0..2 * d {
+                        acc += w[c * 2 * d + k] * e[k];
+                    }
+                    y[*i][c] = y[*i][c].max(acc.max(0.0));
+                }
+            }
+            if l > 0 {
+                for i in 0..n {
+                    for c in 0..h {
+                        y[i][c] += x[i][c];
+                    }
+                }
+            }
+            for i in 0..n {
+                concat[i].extend_from_slice(&y[i]);
+            }
+            x = y;
+        }
+        let raw = &self.raw;
+        let k = 4 * h;
+        let mut fs = vec![f32::NEG_INFINITY; self.channels];
+        for z in &concat {
+            for c in 0..self.channels {
+                let mut acc = raw.proj_b[c];
+                for t in 0..k {
+                    acc += raw.proj_w[c * k + t] * z[t];
+                }
+                let bn = (acc - raw.bn_mean[c]) / (raw.bn_var[c] + BN_EPS).sqrt()
+                    * raw.bn_weight[c]
+                    + raw.bn_bias[c];
+                fs[c] = fs[c].max(bn.max(0.0));
+            }
+        }
+        Ok(fs)
+    }
+}
+
+/// Checks a graph before encoding: nodes, stroke ids and edges consistent, coordinates finite.
+pub fn validate_graph(graph: &StrokeGraph) -> Result<(), GraphError> {
+    let n = graph.num_nodes();
+    if n == 0 {
+        return Err(GraphError::Empty);
+    }
+    if graph.stroke_ids.len() != n {
+        return Err(GraphError::StrokeIds {
+            nodes: n,
+            ids: graph.stroke_ids.len(),
+        });
+    }
+    if let Some(node) = graph
+        .nodes
+        .iter()
+        .position(|p| !p.iter().all(|v| v.is_finite()))
+    {
+        return Err(GraphError::NonFinite { node });
+    }
+    if let Some((edge, e)) = graph
+        .edges
+        .iter()
+        .enumerate()
+        .find(|(_, e)| e[0] as usize >= n || e[1] as usize >= n)
+    {
+        return Err(GraphError::EdgeOutOfRange {
+            edge,
+            from: e[0],
+            to: e[1],
+            nodes: n,
+        });
+    }
+    Ok(())
+}
