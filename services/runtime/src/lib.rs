@@ -1,1 +1,638 @@
-//! placeholder
+//! The runtime every sketchgrasp service runs on: one iceoryx2 node per process under a per-run
+//! prefix, pub/sub ports sized from `sketchgrasp-ipc-types` and each paired with an event service
+//! of the same name, a WaitSet loop that wakes on those events (never a polling sleep), header
+//! stamping on one machine-wide monotonic clock, and a clean exit on SIGINT and SIGTERM.
+//!
+//! A service's `main` is: parse flags → [`Runtime::new`] → open [`Input`]s and [`Output`]s →
+//! [`Runtime::run`] with a callback that receives, computes into a loaned sample, stamps, sends
+//! and notifies. The callback must not panic on bad input: it logs with [`log`] and returns
+//! [`Flow::Continue`].
+//!
+//! ```no_run
+//! use sketchgrasp_service_runtime::{Runtime, Wake, Flow};
+//! use sketchgrasp_ipc_types::{names, GraspOutcome};
+//! let rt = Runtime::new("sg_demo_", "printer").unwrap();
+//! let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
+//! rt.run(&[outcomes.wait()], None, |wake| {
+//!     if let Wake::Input(0) = wake {
+//!         while let Ok(Some(s)) = outcomes.subscriber.receive() {
+//!             println!("frame {}: status {}", s.user_header().seq, s.payload().status);
+//!         }
+//!     }
+//!     Flow::Continue
+//! })
+//! .unwrap();
+//! ```
+
+use std::fmt::Debug;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use sketchgrasp_ipc_types::{self as types, Header, Qos};
+
+pub use iceoryx2;
+pub use sketchgrasp_ipc_types;
+
+/// Every payload is aligned to this, so that tensors and the frame's u16 depth plane can be
+/// viewed in place.
+pub const PAYLOAD_ALIGNMENT: usize = 64;
+
+/// Something the runtime could not set up; names the service or the value that was wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error("invalid iceoryx2 prefix {0:?}: use letters, digits, '_' or '-'")]
+    BadPrefix(String),
+    #[error("invalid node name {0:?}")]
+    BadNodeName(String),
+    #[error("invalid service name {0:?}")]
+    BadServiceName(String),
+    #[error("service {0:?} is not part of the pipeline contract")]
+    UnknownService(String),
+    #[error("cannot create the iceoryx2 node {node:?}: {detail}")]
+    Node { node: String, detail: String },
+    #[error("cannot open service {service:?}: {detail}")]
+    Service { service: String, detail: String },
+    #[error("cannot create a {port} on {service:?}: {detail}")]
+    Port {
+        service: String,
+        port: &'static str,
+        detail: String,
+    },
+    #[error("the WaitSet failed: {0}")]
+    WaitSet(String),
+    #[error("{what} on {service:?} failed: {detail}")]
+    Io {
+        service: String,
+        what: &'static str,
+        detail: String,
+    },
+}
+
+/// CLOCK_MONOTONIC in nanoseconds: one clock for every process on the machine, so stamps taken
+/// in different services subtract meaningfully.
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Wall-clock nanoseconds since the Unix epoch (capture times in recordings).
+pub fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// A log line on stderr, tagged with the service; bad messages are logged, never fatal.
+#[macro_export]
+macro_rules! log {
+    ($service:expr, $($arg:tt)*) => {
+        eprintln!("[{}] {}", $service, format_args!($($arg)*))
+    };
+}
+
+/// One process's node on the run's prefix.
+pub struct Runtime {
+    node: Node<ipc::Service>,
+    name: String,
+}
+
+/// The iceoryx2 config for a run prefix: every file the run creates starts with it, so parallel
+/// runs and tests never see each other.
+pub fn config_for_prefix(prefix: &str) -> Result<Config, RuntimeError> {
+    let ok = !prefix.is_empty()
+        && prefix
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if !ok {
+        return Err(RuntimeError::BadPrefix(prefix.to_string()));
+    }
+    let mut config = Config::default();
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|_| RuntimeError::BadPrefix(prefix.into()))?;
+    Ok(config)
+}
+
+/// An event-service builder with the pipeline's sizing.
+fn open_event(
+    node: &Node<ipc::Service>,
+    service: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError> {
+    let name = service_name(service)?;
+    node.service_builder(&name)
+        .event()
+        .max_notifiers(types::EVENT_MAX_NOTIFIERS)
+        .max_listeners(types::EVENT_MAX_LISTENERS)
+        .event_id_max_value(types::EVENT_ID_MAX)
+        .notifier_dead_event(EventId::new(types::EVENT_PEER_DEAD))
+        .open_or_create()
+        .map_err(|e| RuntimeError::Service {
+            service: format!("{service} (event)"),
+            detail: format!("{e:?}"),
+        })
+}
+
+fn service_name(service: &str) -> Result<ServiceName, RuntimeError> {
+    ServiceName::new(service).map_err(|_| RuntimeError::BadServiceName(service.to_string()))
+}
+
+fn qos_of(service: &str) -> Result<Qos, RuntimeError> {
+    types::qos(service).ok_or_else(|| RuntimeError::UnknownService(service.to_string()))
+}
+
+macro_rules! pubsub_builder {
+    ($node:expr, $service:expr, $payload:ty) => {{
+        let qos = qos_of($service)?;
+        let name = service_name($service)?;
+        let factory = $node
+            .service_builder(&name)
+            .publish_subscribe::<$payload>()
+            .user_header::<Header>()
+            .payload_alignment(Alignment::new(PAYLOAD_ALIGNMENT).expect("64 is a power of two"))
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .subscriber_max_buffer_size(qos.buffer)
+            .subscriber_max_borrowed_samples(qos.borrowed)
+            .history_size(qos.history)
+            .enable_safe_overflow(qos.safe_overflow)
+            .open_or_create()
+            .map_err(|e| RuntimeError::Service {
+                service: $service.to_string(),
+                detail: format!("{e:?}"),
+            })?;
+        (factory, qos)
+    }};
+}
+
+/// A publisher and the notifier that wakes its subscribers.
+pub struct Output<P: Debug + IceoryxSend + ?Sized + 'static> {
+    pub publisher: Publisher<ipc::Service, P, Header>,
+    pub notifier: Notifier<ipc::Service>,
+    pub service: &'static str,
+}
+
+impl<P: Debug + IceoryxSend + ?Sized> Output<P> {
+    /// Wakes the subscribers; call after every `send()`.
+    pub fn notify(&self) -> Result<(), RuntimeError> {
+        self.notifier
+            .notify_with_custom_event_id(EventId::new(types::EVENT_SAMPLE))
+            .map(|_| ())
+            .map_err(|e| RuntimeError::Io {
+                service: self.service.to_string(),
+                what: "notify",
+                detail: format!("{e:?}"),
+            })
+    }
+}
+
+/// A subscriber and the listener that says when it has samples.
+pub struct Input<P: Debug + IceoryxSend + ?Sized + 'static> {
+    pub subscriber: Subscriber<ipc::Service, P, Header>,
+    pub listener: Listener<ipc::Service>,
+    pub service: &'static str,
+}
+
+impl<P: Debug + IceoryxSend + ?Sized> Input<P> {
+    /// This input as a WaitSet attachment without a deadline.
+    pub fn wait(&self) -> Attach<'_> {
+        Attach {
+            listener: &self.listener,
+            deadline: None,
+        }
+    }
+    /// This input as a WaitSet attachment that also wakes when nothing came for `deadline`.
+    pub fn wait_with_deadline(&self, deadline: Duration) -> Attach<'_> {
+        Attach {
+            listener: &self.listener,
+            deadline: Some(deadline),
+        }
+    }
+}
+
+/// A listener the loop waits on, with an optional deadline.
+pub struct Attach<'a> {
+    pub listener: &'a Listener<ipc::Service>,
+    pub deadline: Option<Duration>,
+}
+
+/// Why the loop woke the callback.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wake {
+    /// Input `i` (index into the attachments) has events: drain its subscriber.
+    Input(usize),
+    /// A publisher of input `i` died (its process is gone); dead nodes were cleaned.
+    PeerDied(usize),
+    /// Input `i` saw nothing for its deadline.
+    Deadline(usize),
+    /// The loop's interval elapsed.
+    Tick,
+}
+
+/// What the callback wants next.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    Stop,
+}
+
+/// Why [`Runtime::run`] returned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Exit {
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// The callback returned [`Flow::Stop`].
+    Stopped,
+}
+
+impl Runtime {
+    /// Creates this process's node under `prefix` and removes what dead nodes of the same
+    /// prefix left behind (a killed predecessor's ports would otherwise hold service slots).
+    pub fn new(prefix: &str, node_name: &str) -> Result<Self, RuntimeError> {
+        let config = config_for_prefix(prefix)?;
+        let name =
+            NodeName::new(node_name).map_err(|_| RuntimeError::BadNodeName(node_name.into()))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| RuntimeError::Node {
+                node: node_name.to_string(),
+                detail: format!("{e:?}"),
+            })?;
+        let cleaned = node.try_cleanup_dead_nodes();
+        if cleaned.cleanups > 0 {
+            log!(
+                node_name,
+                "removed {} dead node(s) of this run",
+                cleaned.cleanups
+            );
+        }
+        Ok(Self {
+            node,
+            name: node_name.to_string(),
+        })
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// A publisher of a fixed-size payload.
+    pub fn output<P: Debug + ZeroCopySend + 'static>(
+        &self,
+        service: &'static str,
+    ) -> Result<Output<P>, RuntimeError> {
+        let (factory, qos) = pubsub_builder!(self.node, service, P);
+        let publisher = factory
+            .publisher_builder()
+            .max_loaned_samples(qos.loaned)
+            .create()
+            .map_err(|e| port_err(service, "publisher", e))?;
+        let notifier = open_event(&self.node, service)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err(service, "notifier", e))?;
+        Ok(Output {
+            publisher,
+            notifier,
+            service,
+        })
+    }
+
+    /// A publisher of a slice payload, every slot statically allocated at `max_len` elements:
+    /// the shared memory is sized once, on purpose, and never reallocated.
+    pub fn slice_output<E: Debug + ZeroCopySend + 'static>(
+        &self,
+        service: &'static str,
+        max_len: usize,
+    ) -> Result<Output<[E]>, RuntimeError> {
+        let (factory, qos) = pubsub_builder!(self.node, service, [E]);
+        let publisher = factory
+            .publisher_builder()
+            .max_loaned_samples(qos.loaned)
+            .initial_max_slice_len(max_len.max(1))
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(|e| port_err(service, "publisher", e))?;
+        let notifier = open_event(&self.node, service)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err(service, "notifier", e))?;
+        Ok(Output {
+            publisher,
+            notifier,
+            service,
+        })
+    }
+
+    /// A subscriber of a fixed-size payload.
+    pub fn input<P: Debug + ZeroCopySend + 'static>(
+        &self,
+        service: &'static str,
+    ) -> Result<Input<P>, RuntimeError> {
+        let (factory, qos) = pubsub_builder!(self.node, service, P);
+        let subscriber = factory
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| port_err(service, "subscriber", e))?;
+        let listener = open_event(&self.node, service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err(service, "listener", e))?;
+        Ok(Input {
+            subscriber,
+            listener,
+            service,
+        })
+    }
+
+    /// A subscriber of a slice payload.
+    pub fn slice_input<E: Debug + ZeroCopySend + 'static>(
+        &self,
+        service: &'static str,
+    ) -> Result<Input<[E]>, RuntimeError> {
+        let (factory, qos) = pubsub_builder!(self.node, service, [E]);
+        let subscriber = factory
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| port_err(service, "subscriber", e))?;
+        let listener = open_event(&self.node, service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err(service, "listener", e))?;
+        Ok(Input {
+            subscriber,
+            listener,
+            service,
+        })
+    }
+
+    /// Waits on the attachments (and an optional interval) and calls `on_wake` for each event,
+    /// until the callback says stop or SIGINT/SIGTERM arrives. Each listener is drained before
+    /// its callback runs, so a callback only has to drain its subscriber.
+    pub fn run<F: FnMut(Wake) -> Flow>(
+        &self,
+        attachments: &[Attach<'_>],
+        interval: Option<Duration>,
+        mut on_wake: F,
+    ) -> Result<Exit, RuntimeError> {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| RuntimeError::WaitSet(format!("{e:?}")))?;
+        let mut guards = Vec::with_capacity(attachments.len());
+        for a in attachments {
+            let guard = match a.deadline {
+                Some(d) => waitset.attach_deadline(a.listener, d),
+                None => waitset.attach_notification(a.listener),
+            }
+            .map_err(|e| RuntimeError::WaitSet(format!("{e:?}")))?;
+            guards.push(guard);
+        }
+        let tick = match interval {
+            Some(d) => Some(
+                waitset
+                    .attach_interval(d)
+                    .map_err(|e| RuntimeError::WaitSet(format!("{e:?}")))?,
+            ),
+            None => None,
+        };
+        let mut stopped = false;
+        let result = waitset.wait_and_process(|id| {
+            let mut flow = Flow::Continue;
+            if let Some(t) = &tick {
+                if id.has_event_from(t) {
+                    flow = on_wake(Wake::Tick);
+                }
+            }
+            for (i, guard) in guards.iter().enumerate() {
+                if flow == Flow::Stop {
+                    break;
+                }
+                if id.has_event_from(guard) {
+                    let mut died = false;
+                    // A failed try_wait leaves the events queued; the next wake-up drains them.
+                    let _ = attachments[i].listener.try_wait(|e| {
+                        died |= e.id.as_value() == types::EVENT_PEER_DEAD;
+                    });
+                    if died {
+                        self.node.try_cleanup_dead_nodes();
+                        flow = on_wake(Wake::PeerDied(i));
+                    }
+                    if flow == Flow::Continue {
+                        flow = on_wake(Wake::Input(i));
+                    }
+                } else if id.has_missed_deadline(guard) {
+                    flow = on_wake(Wake::Deadline(i));
+                }
+            }
+            if flow == Flow::Stop {
+                stopped = true;
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
+                Ok(Exit::Signal)
+            }
+            Ok(_) if stopped => Ok(Exit::Stopped),
+            Ok(_) => Ok(Exit::Stopped),
+            Err(e) => Err(RuntimeError::WaitSet(format!("{e:?}"))),
+        }
+    }
+}
+
+fn port_err(service: &str, port: &'static str, e: impl Debug) -> RuntimeError {
+    RuntimeError::Port {
+        service: service.to_string(),
+        port,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// Removes what outlives every process of a run: iceoryx2 keeps one persistent node-counter
+/// segment per prefix. Call only after all of the run's processes have exited.
+pub fn remove_run_leftovers(prefix: &str) -> Result<(), RuntimeError> {
+    let config = config_for_prefix(prefix)?;
+    // SAFETY: the caller guarantees that no process of this prefix is still running, which is
+    // the one requirement of removing the global management segment.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }.map_err(
+        |e| RuntimeError::Io {
+            service: prefix.to_string(),
+            what: "removing the run's management segment",
+            detail: format!("{e:?}"),
+        },
+    )?;
+    Ok(())
+}
+
+/// Files of a run still on disk: shared memory in `/dev/shm` and iceoryx2's node and service
+/// directories, matched by the run's prefix. Empty after a clean shutdown.
+pub fn run_leftovers(prefix: &str) -> Vec<std::path::PathBuf> {
+    let root = std::path::PathBuf::from(Config::default().global.root_path().to_string());
+    let mut dirs = vec![std::path::PathBuf::from("/dev/shm"), root.clone()];
+    for sub in ["nodes", "services"] {
+        dirs.push(root.join(sub));
+    }
+    let mut found = Vec::new();
+    let mut stack = dirs;
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with(prefix) || name.contains(prefix) {
+                found.push(path.clone());
+            }
+            if path.is_dir() && !dir.starts_with("/dev/shm") {
+                stack.push(path);
+            }
+        }
+    }
+    found
+}
+
+/// Where a pointer lives: the path of the mapping in `/proc/self/maps` that contains it (the
+/// shared-memory file for a sample read in place; `None` for anonymous memory such as the heap).
+/// This is how the detector proves it reads Fc where the image encoder wrote it.
+pub fn mapping_of(ptr: *const u8) -> Option<String> {
+    let addr = ptr as usize;
+    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
+    for line in maps.lines() {
+        let mut parts = line.split_whitespace();
+        let range = parts.next()?;
+        let (lo, hi) = range.split_once('-')?;
+        let (lo, hi) = (
+            usize::from_str_radix(lo, 16).ok()?,
+            usize::from_str_radix(hi, 16).ok()?,
+        );
+        if (lo..hi).contains(&addr) {
+            let path = parts.nth(4).map(str::to_string);
+            return path.filter(|p| !p.is_empty());
+        }
+    }
+    None
+}
+
+/// Stamp helpers for the three boundaries of one stage.
+pub trait StampExt {
+    fn mark_received(&mut self, stage: types::Stage, t_ns: u64);
+    fn mark_computed(&mut self, stage: types::Stage);
+    fn mark_published(&mut self, stage: types::Stage);
+}
+
+impl StampExt for Header {
+    fn mark_received(&mut self, stage: types::Stage, t_ns: u64) {
+        self.stamp_mut(stage).received_ns = t_ns;
+    }
+    fn mark_computed(&mut self, stage: types::Stage) {
+        self.stamp_mut(stage).computed_ns = now_ns();
+    }
+    /// Taken immediately before `send()`: the header cannot change after it.
+    fn mark_published(&mut self, stage: types::Stage) {
+        self.stamp_mut(stage).published_ns = now_ns();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sketchgrasp_ipc_types::{names, GraspOutcome, Stage};
+    use std::sync::atomic::{AtomicU32, Ordering};
+
+    fn unique_prefix(tag: &str) -> String {
+        static N: AtomicU32 = AtomicU32::new(0);
+        format!(
+            "sgrt_{tag}_{}_{}_",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        )
+    }
+
+    #[test]
+    fn bad_prefix_and_unknown_service_are_named() {
+        assert!(matches!(
+            Runtime::new("has/slash", "n"),
+            Err(RuntimeError::BadPrefix(p)) if p == "has/slash"
+        ));
+        let prefix = unique_prefix("bad");
+        let rt = Runtime::new(&prefix, "n").unwrap();
+        let err = rt.output::<GraspOutcome>("not/ours").err().unwrap();
+        assert!(err.to_string().contains("not/ours"), "{err}");
+        drop(rt);
+        remove_run_leftovers(&prefix).unwrap();
+    }
+
+    #[test]
+    fn a_slice_sample_is_read_in_place_from_shared_memory() {
+        let prefix = unique_prefix("inplace");
+        let rt = Runtime::new(&prefix, "test").unwrap();
+        let out = rt.slice_output::<f32>(names::IMAGE_FEATURES, 1024).unwrap();
+        let inp = rt.slice_input::<f32>(names::IMAGE_FEATURES).unwrap();
+        let sample = out.publisher.loan_slice_uninit(1000).unwrap();
+        let mut sample = sample.write_from_fn(|i| i as f32);
+        sample.user_header_mut().seq = 9;
+        sample.user_header_mut().mark_published(Stage::ImageEncoder);
+        sample.send().unwrap();
+        out.notify().unwrap();
+        // The event arrives before we wait: a waitset callback must see input 0 at once.
+        let mut seen = Vec::new();
+        let exit = rt
+            .run(&[inp.wait()], None, |wake| {
+                if let Wake::Input(0) = wake {
+                    while let Some(s) = inp.subscriber.receive().unwrap() {
+                        let where_ = mapping_of(s.payload().as_ptr() as *const u8);
+                        seen.push((s.user_header().seq, s.payload()[999], where_));
+                    }
+                }
+                if seen.is_empty() {
+                    Flow::Continue
+                } else {
+                    Flow::Stop
+                }
+            })
+            .unwrap();
+        assert_eq!(exit, Exit::Stopped);
+        let (seq, last, mapping) = &seen[0];
+        assert_eq!((*seq, *last), (9, 999.0));
+        let mapping = mapping.as_deref().expect("payload sits in a file mapping");
+        assert!(
+            mapping.starts_with("/dev/shm/") && mapping.contains(&prefix),
+            "payload is mapped from {mapping}"
+        );
+        // A heap copy would not be in shared memory.
+        let copy: Vec<f32> = vec![1.0; 1000];
+        assert!(mapping_of(copy.as_ptr() as *const u8).is_none());
+        drop((out, inp, rt));
+        remove_run_leftovers(&prefix).unwrap();
+        assert_eq!(run_leftovers(&prefix), Vec::<std::path::PathBuf>::new());
+    }
+
+    #[test]
+    fn monotonic_clock_moves_forward() {
+        let a = now_ns();
+        let b = now_ns();
+        assert!(b >= a && a > 0);
+    }
+}
