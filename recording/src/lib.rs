@@ -21,6 +21,7 @@
 //! ```
 
 mod base64;
+pub mod convert;
 pub mod model;
 pub mod reader;
 pub mod schemas;

@@ -6,15 +6,21 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The header every message carries (DESIGN §2): which frame and query it belongs to, when the frame
-/// was captured, and one stamp triple per stage it has passed through.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// The header every message carries (DESIGN §2, `ipc_types::Header` field for field): which frame
+/// and query it belongs to, when the frame was captured, one stamp triple per stage, what the camera
+/// saw, the tensor shape and the query's category.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Header {
-    pub frame_seq: u64,
+    pub seq: u64,
     pub query_id: u64,
     /// Capture time of the frame, ns since the Unix epoch.
-    pub capture_time_ns: u64,
+    pub capture_time_unix_ns: u64,
+    /// One entry per pipeline stage, in stage order; zeros for stages not passed.
     pub stamps: Vec<StageStamp>,
+    pub frame: FrameMeta,
+    pub tensor: TensorMeta,
+    #[serde(default)]
+    pub category: String,
 }
 
 /// When one stage received its input, finished computing and published its output (monotonic ns).
@@ -26,22 +32,42 @@ pub struct StageStamp {
     pub published_ns: u64,
 }
 
-/// Pinhole intrinsics of the colour camera, in pixels; depth is registered to colour.
+/// What the camera saw (`ipc_types::FrameMeta`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Intrinsics {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-}
-
-/// One RGB-D frame as the camera publishes it: row-major, RGB8 colour and u16 depth in millimetres.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct CameraFrame {
-    pub header: Header,
+pub struct FrameMeta {
     pub width: u32,
     pub height: u32,
     pub intrinsics: Intrinsics,
+    pub source: u32,
+    pub has_depth: u32,
+    pub scene_seed: u64,
+    pub scene_width: u32,
+    pub scene_height: u32,
+}
+
+/// Shape of an f32 tensor payload (`ipc_types::TensorMeta`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TensorMeta {
+    pub height: u32,
+    pub width: u32,
+    pub channels: u32,
+    pub stride: u32,
+}
+
+/// Pinhole intrinsics of the colour camera, in pixels; depth is registered to colour.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Intrinsics {
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+}
+
+/// One RGB-D frame as the camera publishes it: row-major, RGB8 colour and u16 depth in millimetres.
+/// Size and intrinsics are in `header.frame`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CameraFrame {
+    pub header: Header,
     /// `height × width × 3` bytes.
     pub rgb: Vec<u8>,
     /// `height × width` millimetres, 0 = no reading.
@@ -68,6 +94,29 @@ pub struct Grasp {
     pub h: f32,
     pub theta_deg: f32,
     pub score: f32,
+}
+
+/// A planned grasp for the robot (`ipc_types::GraspCommand`): base frame, metres, quaternion xyzw.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GraspCommand {
+    pub header: Header,
+    pub valid: bool,
+    pub position_base_m: [f64; 3],
+    pub orientation_base_xyzw: [f64; 4],
+    pub pre_grasp_base_m: [f64; 3],
+    pub approach_base: [f64; 3],
+    pub width_m: f64,
+    pub grasp: Grasp,
+}
+
+/// How a grasp attempt ended (`ipc_types::GraspOutcome`); `status` is an `outcome_status` value.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GraspOutcome {
+    pub header: Header,
+    pub status: u32,
+    pub grasp: Option<Grasp>,
+    pub width_m: f32,
+    pub grasped_category: String,
 }
 
 impl Grasp {

@@ -20,6 +20,8 @@
 //! | `grasp/detections` | `/grasp/detections` | `foxglove.ImageAnnotations` |
 //! | | `/grasp/detections/grasps` | `sketchgrasp.Detections` |
 //! | `sketch/features`, `image/features` | the service name | `sketchgrasp.Tensor` (optional) |
+//! | `grasp/command` | `/grasp/command` | `sketchgrasp.GraspCommand` |
+//! | `grasp/outcome` | `/grasp/outcome` | `sketchgrasp.GraspOutcome` |
 //! | logs | `/log` | `foxglove.Log` |
 //!
 //! The parts of one camera frame share its capture time as their Foxglove `timestamp`, and the
@@ -34,7 +36,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::base64;
 use crate::model::{
-    CameraFrame, DType, Detections, Header, Intrinsics, LogLevel, LogLine, SketchQuery, Tensor,
+    CameraFrame, DType, Detections, GraspCommand, GraspOutcome, Header, Intrinsics, LogLevel,
+    LogLine, SketchQuery, Tensor,
 };
 
 /// The MCAP profile of every sketchgrasp recording; readers refuse files of other profiles.
@@ -45,6 +48,8 @@ pub const SERVICE_SKETCH_QUERY: &str = "sketch/query";
 pub const SERVICE_SKETCH_FEATURES: &str = "sketch/features";
 pub const SERVICE_IMAGE_FEATURES: &str = "image/features";
 pub const SERVICE_DETECTIONS: &str = "grasp/detections";
+pub const SERVICE_COMMAND: &str = "grasp/command";
+pub const SERVICE_OUTCOME: &str = "grasp/outcome";
 pub const SERVICE_LOG: &str = "log";
 
 pub const TOPIC_COLOR: &str = "/camera/frame/color";
@@ -56,6 +61,8 @@ pub const TOPIC_SKETCH_FEATURES: &str = "/sketch/features";
 pub const TOPIC_IMAGE_FEATURES: &str = "/image/features";
 pub const TOPIC_ANNOTATIONS: &str = "/grasp/detections";
 pub const TOPIC_DETECTIONS: &str = "/grasp/detections/grasps";
+pub const TOPIC_COMMAND: &str = "/grasp/command";
+pub const TOPIC_OUTCOME: &str = "/grasp/outcome";
 pub const TOPIC_LOG: &str = "/log";
 
 /// Channel metadata keys: which service a topic came from and which part of its message it holds,
@@ -77,6 +84,8 @@ pub enum SchemaKind {
     SketchQuery,
     Detections,
     Tensor,
+    GraspCommand,
+    GraspOutcome,
 }
 
 /// A schema record as it goes into the file.
@@ -112,28 +121,59 @@ fn json_schema(name: &str, schema: serde_json::Value) -> SchemaDef {
 }
 
 fn header_json_schema() -> serde_json::Value {
+    let uint = serde_json::json!({"type": "integer", "minimum": 0});
     serde_json::json!({
         "type": "object",
-        "description": "Message header: frame sequence number, query id, capture time (ns since the Unix epoch) and per-stage monotonic stamps (ns)",
+        "description": "Message header: frame sequence number, query id, capture time (ns since the Unix epoch), per-stage CLOCK_MONOTONIC stamps (ns, 0 = stage not passed), frame and tensor metadata",
         "properties": {
-            "frame_seq": {"type": "integer", "minimum": 0},
-            "query_id": {"type": "integer", "minimum": 0},
-            "capture_time_ns": {"type": "integer", "minimum": 0},
+            "seq": uint,
+            "query_id": uint,
+            "capture_time_unix_ns": uint,
             "stamps": {
                 "type": "array",
                 "items": {
                     "type": "object",
                     "properties": {
                         "stage": {"type": "string"},
-                        "received_ns": {"type": "integer", "minimum": 0},
-                        "computed_ns": {"type": "integer", "minimum": 0},
-                        "published_ns": {"type": "integer", "minimum": 0}
+                        "received_ns": uint,
+                        "computed_ns": uint,
+                        "published_ns": uint
                     },
                     "required": ["stage", "received_ns", "computed_ns", "published_ns"]
                 }
-            }
+            },
+            "frame": {
+                "type": "object",
+                "properties": {
+                    "width": uint, "height": uint,
+                    "intrinsics": {"type": "object", "properties": {
+                        "fx": {"type": "number"}, "fy": {"type": "number"},
+                        "cx": {"type": "number"}, "cy": {"type": "number"}
+                    }},
+                    "source": uint, "has_depth": uint, "scene_seed": uint,
+                    "scene_width": uint, "scene_height": uint
+                }
+            },
+            "tensor": {
+                "type": "object",
+                "properties": {"height": uint, "width": uint, "channels": uint, "stride": uint}
+            },
+            "category": {"type": "string"}
         },
-        "required": ["frame_seq", "query_id", "capture_time_ns", "stamps"]
+        "required": ["seq", "query_id", "capture_time_unix_ns", "stamps", "frame", "tensor"]
+    })
+}
+
+fn grasp_json_schema() -> serde_json::Value {
+    serde_json::json!({
+        "type": "object",
+        "description": "Grasp rectangle: centre (x, y) px, opening w px, jaw size h px, theta_deg in [0, 180) counter-clockwise on screen, score",
+        "properties": {
+            "x": {"type": "number"}, "y": {"type": "number"},
+            "w": {"type": "number"}, "h": {"type": "number"},
+            "theta_deg": {"type": "number"}, "score": {"type": "number"}
+        },
+        "required": ["x", "y", "w", "h", "theta_deg", "score"]
     })
 }
 
@@ -167,20 +207,45 @@ impl SchemaKind {
                 "sketchgrasp.Detections",
                 serde_json::json!({
                     "type": "object",
-                    "description": "Ranked grasp rectangles: centre (x, y) px, opening w px, jaw size h px, theta_deg in [0, 180) counter-clockwise on screen, score",
+                    "description": "The detector's ranked grasp rectangles for one frame, best first",
                     "properties": {
                         "header": header_json_schema(),
-                        "grasps": {"type": "array", "items": {
-                            "type": "object",
-                            "properties": {
-                                "x": {"type": "number"}, "y": {"type": "number"},
-                                "w": {"type": "number"}, "h": {"type": "number"},
-                                "theta_deg": {"type": "number"}, "score": {"type": "number"}
-                            },
-                            "required": ["x", "y", "w", "h", "theta_deg", "score"]
-                        }}
+                        "grasps": {"type": "array", "items": grasp_json_schema()}
                     },
                     "required": ["header", "grasps"]
+                }),
+            ),
+            SchemaKind::GraspCommand => json_schema(
+                "sketchgrasp.GraspCommand",
+                serde_json::json!({
+                    "type": "object",
+                    "description": "A grasp pose for the robot in the base frame: metres, unit quaternion xyzw; the tool's z along the approach, x along the closing axis",
+                    "properties": {
+                        "header": header_json_schema(),
+                        "valid": {"type": "boolean"},
+                        "position_base_m": {"type": "array", "items": {"type": "number"}},
+                        "orientation_base_xyzw": {"type": "array", "items": {"type": "number"}},
+                        "pre_grasp_base_m": {"type": "array", "items": {"type": "number"}},
+                        "approach_base": {"type": "array", "items": {"type": "number"}},
+                        "width_m": {"type": "number"},
+                        "grasp": grasp_json_schema()
+                    },
+                    "required": ["header", "valid", "grasp"]
+                }),
+            ),
+            SchemaKind::GraspOutcome => json_schema(
+                "sketchgrasp.GraspOutcome",
+                serde_json::json!({
+                    "type": "object",
+                    "description": "How a grasp attempt ended: status 1 hit, 2 miss, 3 no grasp, 4 rejected, 5 unjudged",
+                    "properties": {
+                        "header": header_json_schema(),
+                        "status": {"type": "integer"},
+                        "grasp": {"oneOf": [grasp_json_schema(), {"type": "null"}]},
+                        "width_m": {"type": "number"},
+                        "grasped_category": {"type": "string"}
+                    },
+                    "required": ["header", "status"]
                 }),
             ),
             SchemaKind::Tensor => json_schema(
@@ -261,14 +326,15 @@ fn encode_json<T: Serialize>(msg: &T) -> Vec<u8> {
 /// The four messages of one camera frame: colour, depth, calibration, header (in that order; the
 /// header comes last so a reader knows the frame is complete).
 pub fn encode_frame(frame: &CameraFrame) -> [Encoded; 4] {
-    let ts = Some(timestamp(frame.header.capture_time_ns));
+    let meta = frame.header.frame;
+    let ts = Some(timestamp(frame.header.capture_time_unix_ns));
     let color = fg::RawImage {
         timestamp: ts,
         frame_id: CAMERA_FRAME_ID.to_string(),
-        width: frame.width,
-        height: frame.height,
+        width: meta.width,
+        height: meta.height,
         encoding: "rgb8".to_string(),
-        step: frame.width * 3,
+        step: meta.width * 3,
         data: foxglove::bytes::Bytes::copy_from_slice(&frame.rgb),
     };
     let mut depth_bytes = Vec::with_capacity(frame.depth_mm.len() * 2);
@@ -278,18 +344,19 @@ pub fn encode_frame(frame: &CameraFrame) -> [Encoded; 4] {
     let depth = fg::RawImage {
         timestamp: ts,
         frame_id: CAMERA_FRAME_ID.to_string(),
-        width: frame.width,
-        height: frame.height,
+        width: meta.width,
+        height: meta.height,
         encoding: "16UC1".to_string(),
-        step: frame.width * 2,
+        step: meta.width * 2,
         data: depth_bytes.into(),
     };
-    let Intrinsics { fx, fy, cx, cy } = frame.intrinsics;
+    let Intrinsics { fx, fy, cx, cy } = meta.intrinsics;
+    let (fx, fy, cx, cy) = (f64::from(fx), f64::from(fy), f64::from(cx), f64::from(cy));
     let calibration = fg::CameraCalibration {
         timestamp: ts,
         frame_id: CAMERA_FRAME_ID.to_string(),
-        width: frame.width,
-        height: frame.height,
+        width: meta.width,
+        height: meta.height,
         distortion_model: "plumb_bob".to_string(),
         d: vec![0.0; 5],
         k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
@@ -363,7 +430,7 @@ fn rank_color(rank: usize) -> fg::Color {
 /// The detections twice: as a Foxglove overlay (one LINE_LOOP rectangle and one score label per
 /// grasp, all stamped with the image's capture time) and as exact values for replay checks.
 pub fn encode_detections(det: &Detections) -> [Encoded; 2] {
-    let ts = Some(timestamp(det.header.capture_time_ns));
+    let ts = Some(timestamp(det.header.capture_time_unix_ns));
     let mut points = Vec::with_capacity(det.grasps.len());
     let mut texts = Vec::with_capacity(det.grasps.len());
     for (rank, g) in det.grasps.iter().enumerate() {
@@ -425,6 +492,26 @@ pub fn encode_detections(det: &Detections) -> [Encoded; 2] {
             data: encode_json(det),
         },
     ]
+}
+
+pub fn encode_command(cmd: &GraspCommand) -> Encoded {
+    Encoded {
+        topic: TOPIC_COMMAND,
+        service: SERVICE_COMMAND,
+        part: "command",
+        schema: SchemaKind::GraspCommand,
+        data: encode_json(cmd),
+    }
+}
+
+pub fn encode_outcome(outcome: &GraspOutcome) -> Encoded {
+    Encoded {
+        topic: TOPIC_OUTCOME,
+        service: SERVICE_OUTCOME,
+        part: "outcome",
+        schema: SchemaKind::GraspOutcome,
+        data: encode_json(outcome),
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -528,14 +615,16 @@ pub fn decode_frame(parts: &FrameParts<'_>) -> Result<CameraFrame, DecodeError> 
         parts.calibration,
     )?;
     let header: Header = json(TOPIC_FRAME_HEADER, "sketchgrasp.Header", parts.header)?;
-    let (w, h) = (color.width, color.height);
+    let (w, h) = (header.frame.width, header.frame.height);
     if color.encoding != "rgb8" || color.step != w * 3 || color.data.len() != (w * h * 3) as usize {
         return Err(invalid(
             TOPIC_COLOR,
             format!(
-                "expected a packed rgb8 image of {w}×{h} ({} bytes), got encoding {:?}, step {}, {} bytes",
+                "expected a packed rgb8 image of {w}×{h} (the header's frame size, {} bytes), got encoding {:?}, {}×{}, step {}, {} bytes",
                 w * h * 3,
                 color.encoding,
+                color.width,
+                color.height,
                 color.step,
                 color.data.len()
             ),
@@ -565,25 +654,17 @@ pub fn decode_frame(parts: &FrameParts<'_>) -> Result<CameraFrame, DecodeError> 
         ));
     }
     let stamp = timestamp_ns(color.timestamp);
-    if stamp != timestamp(header.capture_time_ns).total_nanos() {
+    if stamp != timestamp(header.capture_time_unix_ns).total_nanos() {
         return Err(invalid(
             TOPIC_FRAME_HEADER,
             format!(
                 "frame {} header capture time {} ns does not match its image timestamp {} ns",
-                header.frame_seq, header.capture_time_ns, stamp
+                header.seq, header.capture_time_unix_ns, stamp
             ),
         ));
     }
     Ok(CameraFrame {
         header,
-        width: w,
-        height: h,
-        intrinsics: Intrinsics {
-            fx: calib.k[0],
-            fy: calib.k[4],
-            cx: calib.k[2],
-            cy: calib.k[5],
-        },
         rgb: color.data.to_vec(),
         depth_mm: depth
             .data
@@ -599,6 +680,14 @@ pub fn decode_query(data: &[u8]) -> Result<SketchQuery, DecodeError> {
 
 pub fn decode_detections(data: &[u8]) -> Result<Detections, DecodeError> {
     json(TOPIC_DETECTIONS, "sketchgrasp.Detections", data)
+}
+
+pub fn decode_command(data: &[u8]) -> Result<GraspCommand, DecodeError> {
+    json(TOPIC_COMMAND, "sketchgrasp.GraspCommand", data)
+}
+
+pub fn decode_outcome(data: &[u8]) -> Result<GraspOutcome, DecodeError> {
+    json(TOPIC_OUTCOME, "sketchgrasp.GraspOutcome", data)
 }
 
 pub fn decode_annotations(data: &[u8]) -> Result<fg::ImageAnnotations, DecodeError> {
@@ -656,6 +745,8 @@ pub fn known_schema_of_topic(topic: &str) -> Option<SchemaKind> {
         TOPIC_ANNOTATIONS => SchemaKind::ImageAnnotations,
         TOPIC_DETECTIONS => SchemaKind::Detections,
         TOPIC_SKETCH_FEATURES | TOPIC_IMAGE_FEATURES => SchemaKind::Tensor,
+        TOPIC_COMMAND => SchemaKind::GraspCommand,
+        TOPIC_OUTCOME => SchemaKind::GraspOutcome,
         TOPIC_LOG => SchemaKind::Log,
         _ => return None,
     })
@@ -664,19 +755,36 @@ pub fn known_schema_of_topic(topic: &str) -> Option<SchemaKind> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{Grasp, StageStamp};
+    use crate::model::{FrameMeta, Grasp, StageStamp};
 
     fn header() -> Header {
         Header {
-            frame_seq: 7,
+            seq: 7,
             query_id: 3,
-            capture_time_ns: 1_700_000_000_123_456_789,
+            capture_time_unix_ns: 1_700_000_000_123_456_789,
             stamps: vec![StageStamp {
                 stage: "camera".into(),
                 received_ns: 10,
                 computed_ns: 20,
                 published_ns: 30,
             }],
+            frame: FrameMeta {
+                width: 5,
+                height: 3,
+                intrinsics: Intrinsics {
+                    fx: 615.0,
+                    fy: 615.5,
+                    cx: 320.25,
+                    cy: 240.0,
+                },
+                source: 1,
+                has_depth: 1,
+                scene_seed: 99,
+                scene_width: 5,
+                scene_height: 3,
+            },
+            tensor: Default::default(),
+            category: "banana".into(),
         }
     }
 
@@ -685,14 +793,6 @@ mod tests {
         let (w, h) = (5u32, 3u32);
         let frame = CameraFrame {
             header: header(),
-            width: w,
-            height: h,
-            intrinsics: Intrinsics {
-                fx: 615.0,
-                fy: 615.5,
-                cx: 320.25,
-                cy: 240.0,
-            },
             rgb: (0..w * h * 3).map(|i| (i * 7) as u8).collect(),
             depth_mm: (0..w * h).map(|i| (i * 997) as u16).collect(),
         };
@@ -742,7 +842,7 @@ mod tests {
         };
         let [ann, exact] = encode_detections(&det);
         let a = decode_annotations(&ann.data).unwrap();
-        let image_ts = timestamp(det.header.capture_time_ns);
+        let image_ts = timestamp(det.header.capture_time_unix_ns);
         assert_eq!(a.timestamp, Some(image_ts));
         assert_eq!(a.points.len(), 2);
         assert_eq!(a.texts.len(), 2);

@@ -12,15 +12,32 @@ const FRAME_NS: u64 = 33_333_333;
 
 fn header(seq: u64) -> Header {
     Header {
-        frame_seq: seq,
+        seq,
         query_id: 1,
-        capture_time_ns: T0 + seq * FRAME_NS,
+        capture_time_unix_ns: T0 + seq * FRAME_NS,
         stamps: vec![StageStamp {
             stage: "camera".into(),
             received_ns: 5 + seq,
             computed_ns: 6 + seq,
             published_ns: 7 + seq,
         }],
+        frame: FrameMeta {
+            width: 64,
+            height: 48,
+            intrinsics: Intrinsics {
+                fx: 61.5,
+                fy: 61.5,
+                cx: 32.0,
+                cy: 24.0,
+            },
+            source: 1,
+            has_depth: 1,
+            scene_seed: seq,
+            scene_width: 64,
+            scene_height: 48,
+        },
+        tensor: TensorMeta::default(),
+        category: "banana".into(),
     }
 }
 
@@ -36,14 +53,6 @@ fn frame(seq: u64) -> CameraFrame {
     };
     CameraFrame {
         header: header(seq),
-        width: w,
-        height: h,
-        intrinsics: Intrinsics {
-            fx: 61.5,
-            fy: 61.5,
-            cx: 32.0,
-            cy: 24.0,
-        },
         rgb: (0..w * h * 3).map(|_| next() as u8).collect(),
         depth_mm: (0..w * h).map(|_| 600 + (next() % 200) as u16).collect(),
     }
@@ -148,7 +157,7 @@ fn round_trip_with_summary_and_foxglove_schemas() {
             TOPIC_SKETCH_QUERY => assert_eq!(decode_query(&m.data).unwrap(), query()),
             TOPIC_DETECTIONS => {
                 let d = decode_detections(&m.data).unwrap();
-                assert_eq!(d, detections(d.header.frame_seq));
+                assert_eq!(d, detections(d.header.seq));
             }
             TOPIC_COLOR | TOPIC_DEPTH | TOPIC_CALIBRATION => {
                 parts.insert(m.channel.topic.clone(), m.data.into_owned());
