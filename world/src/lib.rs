@@ -1,1 +1,34 @@
-//! placeholder
+//! The synthetic world and the paper's evaluation: what the network is trained and judged on.
+//!
+//! - [`Scene::generate`]: a deterministic, procedurally rendered RGB-D table-top scene (tilted
+//!   pinhole camera, 1-6 objects of the paper's robot categories) with instance masks and
+//!   ground-truth grasp rectangles. Training draws thousands of them in memory; the camera service
+//!   publishes them; the simulated robot judges grasps against them with [`is_correct`].
+//! - [`generate_sketch`]: freehand-style sketches per category on QuickDraw's 0-255 scale, with
+//!   disjoint train / testA / testB sets, and a QuickDraw ndjson writer.
+//! - Loaders: VMRD ([`vmrd`]), GraspNet-1Billion rectangles ([`graspnet`]), Cornell ([`cornell`]).
+//! - Metrics ([`metrics`]): rotated-rectangle Jaccard, the paper's correctness rule, P@k and R@k.
+//!
+//! ```
+//! use sketchgrasp_world::{Category, Scene, SceneConfig, is_correct};
+//! let scene = Scene::generate(&SceneConfig::with_size(320, 240), 7).unwrap();
+//! let first = &scene.instances[0];
+//! if let Some(g) = first.grasps.first() {
+//!     assert!(is_correct(g, &scene, first.category));
+//! }
+//! ```
+
+pub mod camera;
+pub mod category;
+pub mod draw;
+pub mod metrics;
+mod noise;
+pub mod scene;
+mod shapes;
+pub mod sketches;
+
+pub use camera::{CameraPose, Intrinsics};
+pub use category::{Category, UnknownCategory};
+pub use metrics::{grasp_matches, is_correct, jaccard, Metrics};
+pub use scene::{Instance, Scene, SceneConfig, SceneError, TableGrasp};
+pub use sketches::{generate_sketch, SketchSplit, Strokes};
