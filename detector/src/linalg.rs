@@ -3,14 +3,20 @@
 //! Matrices are row-major `&[f32]`. Weights keep PyTorch's `out × in` layout, so a linear layer is
 //! `Y = X · Wᵀ` and faer reads `Wᵀ` as a transposed view without copying.
 
-use faer::{Accum, MatMut, MatRef};
-
-fn par() -> faer::Par {
-    faer::get_global_parallelism()
-}
+use faer::{Accum, MatMut, MatRef, Par};
 
 /// `out (m×n) (+)= x (m×k) · wᵀ` with `w` stored `n × k`.
-pub fn matmul_nt(out: &mut [f32], x: &[f32], w: &[f32], m: usize, k: usize, n: usize, acc: bool) {
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_nt(
+    out: &mut [f32],
+    x: &[f32],
+    w: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    acc: bool,
+    par: Par,
+) {
     debug_assert_eq!(out.len(), m * n);
     debug_assert!(x.len() >= m * k && w.len() == n * k);
     if m == 0 || n == 0 {
@@ -20,11 +26,11 @@ pub fn matmul_nt(out: &mut [f32], x: &[f32], w: &[f32], m: usize, k: usize, n: u
     let lhs = MatRef::from_row_major_slice(&x[..m * k], m, k);
     let rhs = MatRef::from_row_major_slice(w, n, k).transpose();
     let beta = if acc { Accum::Add } else { Accum::Replace };
-    faer::linalg::matmul::matmul(dst, beta, lhs, rhs, 1.0f32, par());
+    faer::linalg::matmul::matmul(dst, beta, lhs, rhs, 1.0f32, par);
 }
 
 /// `a (m×k) · b (k×n)`, both row-major.
-pub fn matmul_nn(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
+pub fn matmul_nn(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, par: Par) -> Vec<f32> {
     let mut out = vec![0.0; m * n];
     if m * n == 0 {
         return out;
@@ -32,7 +38,7 @@ pub fn matmul_nn(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32>
     let dst = MatMut::from_row_major_slice_mut(&mut out, m, n);
     let lhs = MatRef::from_row_major_slice(a, m, k);
     let rhs = MatRef::from_row_major_slice(b, k, n);
-    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0f32, par());
+    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0f32, par);
     out
 }
 
@@ -52,11 +58,11 @@ pub fn matmul_nt_reference(x: &[f32], w: &[f32], m: usize, k: usize, n: usize) -
 }
 
 /// A fully connected layer `y = x·Wᵀ + b`, optionally followed by ReLU; `x` has `m` rows.
-pub fn linear(x: &[f32], m: usize, w: &[f32], b: &[f32], relu: bool) -> Vec<f32> {
+pub fn linear(x: &[f32], m: usize, w: &[f32], b: &[f32], relu: bool, par: Par) -> Vec<f32> {
     let n = b.len();
     let k = w.len() / n.max(1);
     let mut out = vec![0.0; m * n];
-    matmul_nt(&mut out, x, w, m, k, n, false);
+    matmul_nt(&mut out, x, w, m, k, n, false, par);
     bias_act(&mut out, b, relu);
     out
 }
@@ -88,6 +94,7 @@ pub fn conv3x3(
     c: usize,
     taps: &[Vec<f32>],
     m: usize,
+    par: Par,
 ) -> Vec<f32> {
     debug_assert_eq!(input.len(), h * w * c);
     debug_assert_eq!(taps.len(), 9);
@@ -112,6 +119,7 @@ pub fn conv3x3(
             c,
             m,
             t > 0,
+            par,
         );
     }
     let mut out = vec![0.0f32; h * w * m];
@@ -203,7 +211,7 @@ pub(crate) mod tests {
             let x = random_vec(&mut rng, m * k);
             let w = random_vec(&mut rng, n * k);
             let mut out = vec![0.0; m * n];
-            matmul_nt(&mut out, &x, &w, m, k, n, false);
+            matmul_nt(&mut out, &x, &w, m, k, n, false, Par::rayon(2));
             assert_close(
                 &out,
                 &matmul_nt_reference(&x, &w, m, k, n),
@@ -217,7 +225,12 @@ pub(crate) mod tests {
                     wt[l * n + j] = w[j * k + l];
                 }
             }
-            assert_close(&matmul_nn(&x, &wt, m, k, n), &out, 1e-5, "matmul_nn");
+            assert_close(
+                &matmul_nn(&x, &wt, m, k, n, Par::Seq),
+                &out,
+                1e-5,
+                "matmul_nn",
+            );
         }
     }
 
@@ -227,7 +240,15 @@ pub(crate) mod tests {
         for &(h, w, c, m) in &[(1, 1, 3, 2), (2, 5, 4, 3), (7, 3, 17, 5), (6, 9, 8, 16)] {
             let input = random_vec(&mut rng, h * w * c);
             let weight = random_vec(&mut rng, m * c * 9);
-            let fast = conv3x3(&input, h, w, c, &split_taps(&weight, m, c), m);
+            let fast = conv3x3(
+                &input,
+                h,
+                w,
+                c,
+                &split_taps(&weight, m, c),
+                m,
+                Par::rayon(2),
+            );
             let reference = conv3x3_reference(&input, h, w, c, &weight, m);
             assert_close(&fast, &reference, 1e-4, "conv3x3");
         }

@@ -14,6 +14,24 @@
 
 use crate::boxes::BoxXyxy;
 
+/// Scale from input pixels to feature cells (1/stride), output side P, samples per bin edge g.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RoiAlignParams {
+    pub spatial_scale: f32,
+    pub pool: usize,
+    pub sampling_ratio: usize,
+}
+
+impl RoiAlignParams {
+    pub fn new(spatial_scale: f32, pool: usize, sampling_ratio: usize) -> Self {
+        Self {
+            spatial_scale,
+            pool,
+            sampling_ratio,
+        }
+    }
+}
+
 /// One bilinear sample's four taps along an axis: `(low, high, weight_low, weight_high)`, or `None`
 /// when the sample is outside the map.
 fn axis_taps(v: f32, size: usize) -> Option<(usize, usize, f32, f32)> {
@@ -45,10 +63,13 @@ pub fn roi_align(
     w: usize,
     c: usize,
     boxes: &[BoxXyxy],
-    spatial_scale: f32,
-    pool: usize,
-    g: usize,
+    params: RoiAlignParams,
 ) -> Vec<f32> {
+    let RoiAlignParams {
+        spatial_scale,
+        pool,
+        sampling_ratio: g,
+    } = params;
     debug_assert_eq!(map.len(), h * w * c);
     let mut out = vec![0.0f32; boxes.len() * pool * pool * c];
     if h == 0 || w == 0 {
@@ -132,10 +153,13 @@ pub fn roi_align_reference(
     w: usize,
     c: usize,
     boxes: &[BoxXyxy],
-    spatial_scale: f32,
-    pool: usize,
-    g: usize,
+    params: RoiAlignParams,
 ) -> Vec<f32> {
+    let RoiAlignParams {
+        spatial_scale,
+        pool,
+        sampling_ratio: g,
+    } = params;
     let mut out = vec![0.0f32; boxes.len() * pool * pool * c];
     for (r, b) in boxes.iter().enumerate() {
         let start_w = b.x1 * spatial_scale - 0.5;
@@ -180,9 +204,7 @@ mod tests {
             w,
             c,
             &[BoxXyxy::new(8.0, 8.0, 72.0, 60.0)],
-            1.0 / 16.0,
-            7,
-            2,
+            RoiAlignParams::new(1.0 / 16.0, 7, 2),
         );
         assert!(out.iter().all(|v| (v - 2.5).abs() < 1e-6));
     }
@@ -194,7 +216,7 @@ mod tests {
         let map: Vec<f32> = (0..h * w).map(|i| (i % w) as f32).collect();
         // Box [2.25, 2.75] × [1, 2] in feature units (scale 1): one bin, two samples per edge.
         let b = BoxXyxy::new(2.25, 1.0, 2.75, 2.0);
-        let out = roi_align(&map, h, w, c, &[b], 1.0, 1, 2);
+        let out = roi_align(&map, h, w, c, &[b], RoiAlignParams::new(1.0, 1, 2));
         // Samples at x = 2.25 − 0.5 + (0.25, 0.75)·0.5 = 1.875, 2.125 → mean 2.0.
         assert!((out[0] - 2.0).abs() < 1e-6, "{}", out[0]);
     }
@@ -226,8 +248,9 @@ mod tests {
             ));
         }
         for (pool, g) in [(7, 2), (3, 1), (2, 3)] {
-            let fast = roi_align(&map, h, w, c, &boxes, scale, pool, g);
-            let reference = roi_align_reference(&map, h, w, c, &boxes, scale, pool, g);
+            let fast = roi_align(&map, h, w, c, &boxes, RoiAlignParams::new(scale, pool, g));
+            let reference =
+                roi_align_reference(&map, h, w, c, &boxes, RoiAlignParams::new(scale, pool, g));
             assert_close(&fast, &reference, 1e-5, "roi_align");
         }
         // Entirely outside beyond −1 cell: zero.
@@ -237,9 +260,7 @@ mod tests {
             w,
             c,
             &[BoxXyxy::new(-80.0, -80.0, -40.0, -40.0)],
-            scale,
-            7,
-            2,
+            RoiAlignParams::new(scale, 7, 2),
         );
         assert!(out.iter().all(|&v| v == 0.0));
     }
@@ -253,8 +274,9 @@ mod tests {
                 BoxXyxy::new(-4.0, -4.0, 20.0, 12.0),
                 BoxXyxy::new(3.0, 2.0, 9.0, 5.0),
             ];
-            let fast = roi_align(&map, h, w, 2, &boxes, 0.25, 7, 2);
-            let reference = roi_align_reference(&map, h, w, 2, &boxes, 0.25, 7, 2);
+            let fast = roi_align(&map, h, w, 2, &boxes, RoiAlignParams::new(0.25, 7, 2));
+            let reference =
+                roi_align_reference(&map, h, w, 2, &boxes, RoiAlignParams::new(0.25, 7, 2));
             assert_close(&fast, &reference, 1e-5, "roi_align small maps");
         }
     }

@@ -1,0 +1,35 @@
+//! What can go wrong between the caller's bytes and the grasps, each naming the bad value.
+
+use sketchgrasp_model::config::ConfigError;
+use sketchgrasp_model::{ShapeError, WeightsError};
+
+#[derive(Debug, thiserror::Error)]
+pub enum DetectorError {
+    #[error("image is {width}×{height}: both sides must be positive multiples of 16 (the trunk's stride)")]
+    ImageSize { width: usize, height: usize },
+    #[error("image buffer holds {got} bytes, a {width}×{height} RGB8 image needs {expected} (3 channels, interleaved)")]
+    ImageBuffer {
+        width: usize,
+        height: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error("sketch feature Fs has {got} values, this model expects {expected}")]
+    SketchFeatureLength { expected: usize, got: usize },
+    #[error("image feature Fc is {got}, this model expects [1, H, W, {channels}] with H, W ≥ 1")]
+    ImageFeatureShape { channels: usize, got: String },
+    #[error("folded query was made for {query} channels, the detector has {model}")]
+    QueryMismatch { query: usize, model: usize },
+    #[error("model config: {0}")]
+    Config(#[from] ConfigError),
+    #[error("weights: {0}")]
+    Weights(#[from] WeightsError),
+    #[error("{0}")]
+    Shape(#[from] ShapeError),
+    #[error("sketch: {0}")]
+    Sketch(String),
+    #[error("{what} is not supported by the runtime yet: {why}")]
+    Unsupported { what: String, why: String },
+    #[error("cannot write {path}: {reason}")]
+    Io { path: String, reason: String },
+}

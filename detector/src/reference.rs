@@ -1,0 +1,154 @@
+//! The head computed literally, straight from the PyTorch-layout tensors: F = W·[Fc ⊙ Fs ; Fc] formed
+//! per pixel, the 3×3 convolution on F, ROI Align on F, the 1×1 reduction per bin, the fc layers on
+//! PyTorch's flattening. Slow; it is the ground truth the folded fast path is tested against.
+
+use crate::boxes::BoxXyxy;
+use crate::fusion::fuse_reference;
+use crate::head::{RoiOutput, RpnMaps};
+use crate::linalg::{conv3x3_reference, matmul_nt_reference};
+use crate::roi_align::{roi_align_reference, RoiAlignParams};
+use sketchgrasp_model::config::ModelConfig;
+use sketchgrasp_model::NamedTensor;
+
+fn get<'a>(tensors: &'a [NamedTensor], name: &str) -> &'a [f32] {
+    &tensors
+        .iter()
+        .find(|t| t.name == name)
+        .unwrap_or_else(|| panic!("reference head: tensor {name} missing"))
+        .data
+}
+
+fn linear_ref(x: &[f32], m: usize, w: &[f32], b: &[f32], relu: bool) -> Vec<f32> {
+    let n = b.len();
+    let mut y = matmul_nt_reference(x, w, m, w.len() / n, n);
+    for row in y.chunks_exact_mut(n) {
+        for (v, bb) in row.iter_mut().zip(b) {
+            *v += bb;
+            if relu {
+                *v = v.max(0.0);
+            }
+        }
+    }
+    y
+}
+
+/// The literal fused map F (`h·w × C`).
+pub fn fused_map(tensors: &[NamedTensor], fc: &[f32], fs: &[f32]) -> Vec<f32> {
+    fuse_reference(fc, fs, get(tensors, "fusion.weight"))
+}
+
+/// The RPN on the literal F.
+pub fn rpn_forward(
+    cfg: &ModelConfig,
+    tensors: &[NamedTensor],
+    f: &[f32],
+    h: usize,
+    w: usize,
+) -> RpnMaps {
+    let (c, m, a) = (
+        cfg.feature_channels(),
+        cfg.rpn.mid_channels,
+        cfg.rpn.num_anchors(),
+    );
+    let mut mid = conv3x3_reference(f, h, w, c, get(tensors, "rpn.conv.weight"), m);
+    let b = get(tensors, "rpn.conv.bias");
+    for row in mid.chunks_exact_mut(m) {
+        for (v, bb) in row.iter_mut().zip(b) {
+            *v = (*v + bb).max(0.0);
+        }
+    }
+    let objectness = linear_ref(
+        &mid,
+        h * w,
+        get(tensors, "rpn.cls_logits.weight"),
+        get(tensors, "rpn.cls_logits.bias"),
+        false,
+    );
+    let deltas = linear_ref(
+        &mid,
+        h * w,
+        get(tensors, "rpn.bbox_pred.weight"),
+        get(tensors, "rpn.bbox_pred.bias"),
+        false,
+    );
+    debug_assert_eq!(objectness.len(), h * w * a);
+    RpnMaps {
+        h,
+        w,
+        objectness,
+        deltas,
+    }
+}
+
+/// The light ROI head on the literal F: ROI Align (C channels) → reduce + ReLU per bin → flatten
+/// `(c·P + y)·P + x` → fc6 + ReLU → fc7 + ReLU → class logits, deltas.
+pub fn roi_head(
+    cfg: &ModelConfig,
+    tensors: &[NamedTensor],
+    f: &[f32],
+    h: usize,
+    w: usize,
+    boxes: &[BoxXyxy],
+) -> RoiOutput {
+    let c = cfg.feature_channels();
+    let r = &cfg.roi_head;
+    let (rc, p) = (r.reduce_channels, r.pool_size);
+    let n = boxes.len();
+    let scale = 1.0 / cfg.trunk.stride() as f32;
+    let aligned = roi_align_reference(
+        f,
+        h,
+        w,
+        c,
+        boxes,
+        RoiAlignParams::new(scale, p, r.sampling_ratio),
+    );
+    let reduced = linear_ref(
+        &aligned,
+        n * p * p,
+        get(tensors, "roi_head.reduce.weight"),
+        get(tensors, "roi_head.reduce.bias"),
+        true,
+    );
+    let mut flat = vec![0.0; n * rc * p * p];
+    for i in 0..n {
+        for y in 0..p {
+            for x in 0..p {
+                for ch in 0..rc {
+                    flat[i * rc * p * p + (ch * p + y) * p + x] =
+                        reduced[((i * p + y) * p + x) * rc + ch];
+                }
+            }
+        }
+    }
+    let x = linear_ref(
+        &flat,
+        n,
+        get(tensors, "roi_head.fc6.weight"),
+        get(tensors, "roi_head.fc6.bias"),
+        true,
+    );
+    let x = linear_ref(
+        &x,
+        n,
+        get(tensors, "roi_head.fc7.weight"),
+        get(tensors, "roi_head.fc7.bias"),
+        true,
+    );
+    RoiOutput {
+        class_logits: linear_ref(
+            &x,
+            n,
+            get(tensors, "roi_head.cls_score.weight"),
+            get(tensors, "roi_head.cls_score.bias"),
+            false,
+        ),
+        box_deltas: linear_ref(
+            &x,
+            n,
+            get(tensors, "roi_head.bbox_pred.weight"),
+            get(tensors, "roi_head.bbox_pred.bias"),
+            false,
+        ),
+    }
+}
