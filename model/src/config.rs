@@ -10,7 +10,7 @@
 //! | sketch image variant | `sketch_cnn.` + torchvision trunk names, then `sketch_cnn.proj.{weight [C,Ct], bias}` |
 //! | fusion | `fusion.weight [C, 2C, 1, 1]`: input channels `0..C` multiply `Fc ⊙ Fs`, `C..2C` multiply `Fc` |
 //! | RPN | `rpn.conv.{weight [M,C,3,3], bias}`, `rpn.cls_logits.{weight [A,M,1,1], bias}` (one sigmoid logit per anchor), `rpn.bbox_pred.{weight [4A,M,1,1], bias}` |
-//! | light ROI head | `roi_head.reduce.{weight [R,C,1,1], bias}` (+ReLU), `roi_head.fc6.{weight [F, R·P·P], bias}` (input flattened PyTorch-style, index `(c·P + y)·P + x`), `roi_head.fc7.{weight [F,F], bias}` (+ReLU after each fc), `roi_head.cls_score.{weight [K,F], bias}`, `roi_head.bbox_pred.{weight [4K,F], bias}` |
+//! | light ROI head | order: ROI Align on F (C channels) → `reduce` 1×1 + bias + ReLU per bin → flatten → fc6 → fc7. The runtime computes the same thing as reduce-without-bias on the map, ROI Align, then bias + ReLU (exact: ROI Align is linear per channel). `roi_head.reduce.{weight [R,C,1,1], bias}` (+ReLU), `roi_head.fc6.{weight [F, R·P·P], bias}` (input flattened PyTorch-style, index `(c·P + y)·P + x`), `roi_head.fc7.{weight [F,F], bias}` (+ReLU after each fc), `roi_head.cls_score.{weight [K,F], bias}`, `roi_head.bbox_pred.{weight [4K,F], bias}` |
 //! | layer4 ROI head | `roi_head.layer4.*` (torchvision names after the prefix), global mean pool, then `cls_score`/`bbox_pred` on its channels |
 //!
 //! Conventions fixed here so that both sides agree:
