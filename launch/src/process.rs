@@ -11,6 +11,10 @@ use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How long an exit report waits for the node's output pipes to reach end-of-file.
+const OUTPUT_DRAIN_LIMIT: Duration = Duration::from_secs(1);
 
 /// How a node's process ended.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -158,22 +162,39 @@ pub(crate) fn spawn<M: From<ChildMsg> + Send + 'static>(
             });
         }
     }
-    let mut child = cmd.spawn()?;
+    let mut child = spawn_retrying(&mut cmd)?;
     let pid = child.id() as i32;
     let slot = Arc::new(ProcSlot {
         pid,
         alive: Mutex::new(true),
     });
 
-    let readers =
-        [
-            child.stdout.take().map(|out| {
-                start_reader(out, Stream::Stdout, spec.index, spec.generation, tx.clone())
-            }),
-            child.stderr.take().map(|err| {
-                start_reader(err, Stream::Stderr, spec.index, spec.generation, tx.clone())
-            }),
-        ];
+    // Each reader holds a clone of `done`; the channel disconnects when both have finished.
+    let (done, readers_done) = std::sync::mpsc::channel::<()>();
+    let (index, generation) = (spec.index, spec.generation);
+    let readers = [
+        child.stdout.take().map(|out| {
+            start_reader(
+                out,
+                Stream::Stdout,
+                index,
+                generation,
+                tx.clone(),
+                done.clone(),
+            )
+        }),
+        child.stderr.take().map(|err| {
+            start_reader(
+                err,
+                Stream::Stderr,
+                index,
+                generation,
+                tx.clone(),
+                done.clone(),
+            )
+        }),
+    ];
+    drop(done);
     if let Some(Err(e)) = readers.into_iter().flatten().find(|r| r.is_err()) {
         // Nobody would drain its output: kill and reap it rather than leak it.
         let _ = slot.signal(libc::SIGKILL, true);
@@ -182,13 +203,18 @@ pub(crate) fn spawn<M: From<ChildMsg> + Send + 'static>(
     }
     let waiter_slot = Arc::clone(&slot);
     let waiter_tx = tx.clone();
-    let (index, generation) = (spec.index, spec.generation);
     let waiter = std::thread::Builder::new()
         .name(format!("launch-wait-{pid}"))
         .spawn(move || {
             let exit = wait_child(child, &waiter_slot);
-            // Not joining the readers: a grandchild that escaped the group could hold the pipe
-            // open forever, and the exit must still be reported.
+            // Report the exit after the last output line (a crash's last words matter most),
+            // but not later than OUTPUT_DRAIN_LIMIT: a grandchild that left the process group
+            // could hold the pipes open forever.
+            let deadline = Instant::now() + OUTPUT_DRAIN_LIMIT;
+            while let Ok(()) =
+                readers_done.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            {
+            }
             let _ = waiter_tx.send(
                 ChildMsg::Exited {
                     index,
@@ -204,6 +230,22 @@ pub(crate) fn spawn<M: From<ChildMsg> + Send + 'static>(
         return Err(e);
     }
     Ok(slot)
+}
+
+/// Spawns, retrying briefly on ETXTBSY: a script that was just written can still be open for
+/// writing in a process another thread forked in the meantime (until that process execs).
+fn spawn_retrying(cmd: &mut Command) -> std::io::Result<Child> {
+    let mut pause = Duration::from_millis(1);
+    for _ in 0..8 {
+        match cmd.spawn() {
+            Err(e) if e.raw_os_error() == Some(libc::ETXTBSY) => {
+                std::thread::sleep(pause);
+                pause *= 2;
+            }
+            other => return other,
+        }
+    }
+    cmd.spawn()
 }
 
 fn wait_child(mut child: Child, slot: &ProcSlot) -> ExitKind {
@@ -246,10 +288,12 @@ fn start_reader<M: From<ChildMsg> + Send + 'static>(
     index: usize,
     generation: u64,
     tx: Sender<M>,
+    done: Sender<()>,
 ) -> std::io::Result<()> {
     let thread = std::thread::Builder::new()
         .name("launch-output".into())
         .spawn(move || {
+            let _done = done;
             let mut reader = BufReader::new(pipe);
             let mut buf = Vec::new();
             loop {

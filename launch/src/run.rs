@@ -43,6 +43,9 @@ pub struct LaunchOptions {
     pub print_output: bool,
     /// Print lifecycle events (`[launch] ...`) to stderr.
     pub print_events: bool,
+    /// Receives every event from the very first one (a later [`RunningGraph::subscribe`] can
+    /// miss the start).
+    pub events: Option<Sender<Event>>,
 }
 
 impl Default for LaunchOptions {
@@ -51,6 +54,7 @@ impl Default for LaunchOptions {
             prefix: None,
             print_output: true,
             print_events: true,
+            events: None,
         }
     }
 }
@@ -62,6 +66,7 @@ impl LaunchOptions {
             prefix: None,
             print_output: false,
             print_events: false,
+            events: None,
         }
     }
 }
@@ -288,7 +293,7 @@ impl Launcher {
                     .collect(),
                 procs: vec![None; plan.nodes.len()],
                 outcome: None,
-                subscribers: Vec::new(),
+                subscribers: options.events.iter().cloned().collect(),
             }),
             changed: Condvar::new(),
         });
