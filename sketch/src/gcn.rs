@@ -439,3 +439,197 @@ pub fn validate_graph(graph: &StrokeGraph) -> Result<(), GraphError> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use sketchgrasp_model::config::ModelConfig;
+
+    fn config(hidden: usize) -> SketchEncoderConfig {
+        SketchEncoderConfig {
+            hidden,
+            ..ModelConfig::paper().sketch
+        }
+    }
+
+    /// A random graph: strokes of random lengths (dots included), points in [0, 1].
+    fn random_graph(rng: &mut impl Rng, nodes: usize) -> StrokeGraph {
+        let mut strokes = Vec::new();
+        let mut left = nodes;
+        let mut id = 0;
+        while left > 0 {
+            let len = rng.random_range(1..=left.min(40));
+            let pts = (0..len)
+                .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
+                .collect();
+            strokes.push((id, pts));
+            id += rng.random_range(1..3);
+            left -= len;
+        }
+        StrokeGraph::from_strokes(&strokes)
+    }
+
+    fn assert_close(fast: &[f32], reference: &[f32], what: &str) {
+        let scale = reference.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        for (c, (a, b)) in fast.iter().zip(reference).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-5 * scale,
+                "{what}: channel {c}: {a} vs {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn paper_layout_has_626688_parameters() {
+        assert_eq!(GraphSketchEncoder::num_parameters(128, 1024), 626_688);
+        let total: usize = GraphSketchEncoder::random_tensors(128, 1024, 0)
+            .iter()
+            .filter(|t| !t.name.contains("running_"))
+            .map(|t| t.data.len())
+            .sum();
+        assert_eq!(total, 626_688);
+    }
+
+    #[test]
+    fn fast_path_matches_the_literal_reference() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Hidden widths and node counts straddling SIMD and tile edges.
+        for (hidden, channels) in [(128, 1024), (15, 17), (16, 33), (1, 1)] {
+            let enc = GraphSketchEncoder::random(&config(hidden), channels, hidden as u64);
+            for nodes in [1, 2, 3, 17, 64, 129] {
+                let g = random_graph(&mut rng, nodes);
+                let fast = enc.encode(&g).unwrap();
+                let reference = enc.encode_reference(&g).unwrap();
+                assert_eq!(fast.len(), channels);
+                assert_close(&fast, &reference, &format!("H {hidden}, {nodes} nodes"));
+            }
+        }
+    }
+
+    #[test]
+    fn scratch_reuse_and_threads_do_not_change_results() {
+        let enc = GraphSketchEncoder::random(&config(128), 1024, 5);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let (big, small) = (random_graph(&mut rng, 200), random_graph(&mut rng, 7));
+        let mut scratch = Scratch::default();
+        let mut out = vec![0.0; 1024];
+        enc.encode_into(&big, &mut scratch, &mut out).unwrap();
+        enc.encode_into(&small, &mut scratch, &mut out).unwrap();
+        assert_eq!(out, enc.encode(&small).unwrap());
+        let par = enc.clone().with_parallelism(Par::rayon(2));
+        assert_close(
+            &par.encode(&big).unwrap(),
+            &enc.encode(&big).unwrap(),
+            "2 threads",
+        );
+    }
+
+    /// Hand-computed: H = C = 1, conv0 picks xⱼ.x − xᵢ.x, the residual layers add nothing,
+    /// proj sums the four copies, BN is the identity.
+    #[test]
+    fn hand_computed_edge_conv() {
+        let mut t = GraphSketchEncoder::random_tensors(1, 1, 0);
+        for x in &mut t {
+            x.data = match x.name.as_str() {
+                "sketch.conv0.lin.weight" => vec![0.0, 0.0, 1.0, 0.0],
+                "sketch.proj.weight" => vec![1.0; 4],
+                "sketch.bn.weight" => vec![1.0],
+                "sketch.bn.running_var" => vec![1.0 - BN_EPS],
+                _ => vec![0.0; x.data.len()],
+            };
+        }
+        let mut w = Weights::from_tensors("hand", t).unwrap();
+        let enc = GraphSketchEncoder::new(&config(1), 1, &mut w).unwrap();
+        w.finish().unwrap();
+        // One stroke at x = 0, 0.5, 1: x0 = [0.5, 0.5, 0] (max over self and stroke neighbours).
+        let g = StrokeGraph::from_strokes(&[(0, vec![[0.0, 0.3], [0.5, 0.9], [1.0, 0.1]])]);
+        assert_eq!(enc.encode_reference(&g).unwrap(), vec![2.0]);
+        assert_eq!(enc.encode(&g).unwrap(), vec![2.0]);
+        // Reversed, the first node sees nothing larger than itself: max is node 1's 0.5 → 2.0;
+        // a lone dot sees only itself: 0.
+        let dot = StrokeGraph::from_strokes(&[(0, vec![[0.2, 0.2]]), (1, vec![[0.9, 0.9]])]);
+        assert_eq!(enc.encode(&dot).unwrap(), vec![0.0]);
+        assert_eq!(enc.encode_reference(&dot).unwrap(), vec![0.0]);
+    }
+
+    #[test]
+    fn features_are_deterministic_for_a_seed_and_survive_safetensors() {
+        let cfg = config(128);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let g = random_graph(&mut rng, 50);
+        let a = GraphSketchEncoder::random(&cfg, 1024, 42)
+            .encode(&g)
+            .unwrap();
+        let b = GraphSketchEncoder::random(&cfg, 1024, 42)
+            .encode(&g)
+            .unwrap();
+        let c = GraphSketchEncoder::random(&cfg, 1024, 43)
+            .encode(&g)
+            .unwrap();
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        assert!(
+            a.iter().filter(|v| **v > 0.0).count() > 100,
+            "features mostly dead"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("model.safetensors");
+        sketchgrasp_model::save_named(&path, &GraphSketchEncoder::random_tensors(128, 1024, 42))
+            .unwrap();
+        let mut w = Weights::load(&path).unwrap();
+        let loaded = GraphSketchEncoder::new(&cfg, 1024, &mut w).unwrap();
+        w.finish().unwrap();
+        assert_eq!(loaded.encode(&g).unwrap(), a);
+    }
+
+    #[test]
+    fn bad_weights_and_graphs_are_named() {
+        let cfg = config(8);
+        let load = |edit: &dyn Fn(&mut Vec<NamedTensor>)| {
+            let mut t = GraphSketchEncoder::random_tensors(8, 16, 0);
+            edit(&mut t);
+            let mut w = Weights::from_tensors("t", t).unwrap();
+            GraphSketchEncoder::new(&cfg, 16, &mut w).map(|_| ())
+        };
+        let err = load(&|t| t.retain(|x| x.name != "sketch.conv2.lin.bias")).unwrap_err();
+        assert!(err.to_string().contains("sketch.conv2.lin.bias"), "{err}");
+        let err = load(&|t| {
+            let x = t
+                .iter_mut()
+                .find(|x| x.name == "sketch.proj.weight")
+                .unwrap();
+            x.shape = vec![32, 16];
+        })
+        .unwrap_err();
+        assert!(
+            matches!(err, WeightsError::Shape { ref name, .. } if name == "sketch.proj.weight")
+        );
+        let err = load(&|t| t[0].data[3] = f32::NAN).unwrap_err();
+        assert!(err.to_string().contains("sketch.conv0.lin.weight"), "{err}");
+        let err = load(&|t| {
+            let x = t
+                .iter_mut()
+                .find(|x| x.name == "sketch.bn.running_var")
+                .unwrap();
+            x.data[2] = -1.0;
+        })
+        .unwrap_err();
+        assert!(err.to_string().contains("running_var"), "{err}");
+
+        let enc = GraphSketchEncoder::random(&cfg, 16, 0);
+        assert_eq!(enc.encode(&StrokeGraph::default()), Err(GraphError::Empty));
+        let mut g = StrokeGraph::from_strokes(&[(0, vec![[0.0, 0.0], [1.0, 1.0]])]);
+        g.edges.push([1, 7]);
+        assert!(matches!(
+            enc.encode(&g),
+            Err(GraphError::EdgeOutOfRange { edge: 2, .. })
+        ));
+        g.edges.pop();
+        g.nodes[1][0] = f32::INFINITY;
+        assert_eq!(
+            enc.encode_reference(&g),
+            Err(GraphError::NonFinite { node: 1 })
+        );
+    }
+}

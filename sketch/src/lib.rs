@@ -6,6 +6,7 @@
 //! - [`preprocess`]: align/scale to 0-255, RDP, the node cap, normalisation, the stroke graph
 //!   ([`StrokeGraph`], the shared input of the runtime and training).
 //! - [`gcn`]: the paper's EdgeConv GCN on faer, with its literal reference.
+//! - [`image_encoder`]: the paper's image variant (raster → ResNet trunk → pool → linear).
 //! - [`raster`]: anti-aliased rasterising, and pictures of what the encoder sees.
 //!
 //! ```
@@ -23,11 +24,13 @@
 
 pub mod formats;
 pub mod gcn;
+pub mod image_encoder;
 pub mod preprocess;
 pub mod raster;
 pub mod types;
 
 pub use formats::{load_file, load_one, Format, LoadError, Selector, SketchFile};
 pub use gcn::{GraphError, GraphSketchEncoder};
+pub use image_encoder::{ImageEncodeError, ImageSketchEncoder};
 pub use preprocess::{preprocess, PreprocessConfig, StrokeGraph};
 pub use types::{CoordRange, RecordError, RecordLocation, Sketch, SketchError, Stroke};

@@ -168,3 +168,78 @@ pub fn draw_graph(full: &StrokeGraph, graph: &StrokeGraph, size: usize) -> Canva
     }
     canvas
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn fast_raster_equals_the_reference() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for trial in 0..20 {
+            let strokes: Vec<(u32, Vec<[f32; 2]>)> = (0..rng.random_range(1..5))
+                .map(|s| {
+                    let n = rng.random_range(1..8);
+                    let pts = (0..n)
+                        .map(|_| [rng.random_range(0.0..=1.0), rng.random_range(0.0..=1.0)])
+                        .collect();
+                    (s, pts)
+                })
+                .collect();
+            let g = StrokeGraph::from_strokes(&strokes);
+            let (size, width) = ([17, 32, 64][trial % 3], [1.0, 2.0, 3.5][trial % 3]);
+            assert_eq!(
+                rasterize(&g, size, width),
+                rasterize_reference(&g, size, width),
+                "trial {trial}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_horizontal_line_has_its_area_and_soft_edges() {
+        // From pixel x = 2 + 0.1·60 to 2 + 0.9·60 at y = 2 + 0.5·60 = 32 on a 64 canvas, width 2.
+        let g = StrokeGraph::from_strokes(&[(0, vec![[0.1, 0.5], [0.9, 0.5]])]);
+        let img = rasterize(&g, 64, 2.0);
+        let at = |x: usize, y: usize| img[y * 64 + x];
+        // The line runs along the pixel boundary y = 32: rows 31 and 32 have centres 0.5 away.
+        assert_eq!(at(30, 31), 1.0);
+        assert_eq!(at(30, 32), 1.0);
+        assert_eq!(at(30, 30), 0.0);
+        assert_eq!(at(30, 10), 0.0);
+        let area: f32 = img.iter().sum();
+        let expected = 48.0 * 2.0 + std::f32::consts::PI; // body + two round caps of radius 1
+        assert!(
+            (area - expected).abs() < 0.05 * expected,
+            "{area} vs {expected}"
+        );
+        // Anti-aliased: a diagonal has intermediate values.
+        let d = rasterize(
+            &StrokeGraph::from_strokes(&[(0, vec![[0.0, 0.0], [1.0, 0.7]])]),
+            64,
+            1.0,
+        );
+        assert!(d.iter().any(|&v| v > 0.05 && v < 0.95));
+    }
+
+    #[test]
+    fn pictures_draw_strokes_nodes_and_edges() {
+        let g =
+            StrokeGraph::from_strokes(&[(0, vec![[0.0, 0.0], [1.0, 1.0]]), (1, vec![[1.0, 0.0]])]);
+        let c = draw_graph(&g, &g, 100);
+        // Node at the top-left corner (pixel 10, 10) is dark; the middle of the diagonal carries the
+        // first stroke's colour over grey; an empty corner stays white.
+        assert!(c.pixel(10, 10).iter().all(|&v| v < 0.3));
+        let mid = c.pixel(50, 50);
+        assert!(
+            (mid[2] - stroke_colour(0)[2]).abs() < 0.2 && mid[0] < 0.5,
+            "{mid:?}"
+        );
+        assert_eq!(c.pixel(10, 89), [1.0; 3]);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("g.png");
+        c.save_png(&path).unwrap();
+        assert!(std::fs::metadata(&path).unwrap().len() > 100);
+    }
+}
