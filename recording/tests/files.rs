@@ -1,6 +1,5 @@
 //! File-level contract of recordings: round trip, determinism, splitting, and damaged input.
 
-use sketchgrasp_recording::model::*;
 use sketchgrasp_recording::reader::{Health, ReadError, ReadOptions, Recording};
 use sketchgrasp_recording::schemas::{self, *};
 use sketchgrasp_recording::writer::{active_path, McapWriter, Split, WriteError, WriterOptions};
