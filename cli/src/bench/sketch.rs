@@ -105,7 +105,10 @@ pub fn run(args: Args) -> Result<()> {
         "reference (gather + naive GEMM): median {rm:.3} ms over {} runs",
         args.reference_iters
     );
-    println!("speed-up {:.1}×; max |fast − reference| = {max_diff:.2e}", rm / fm);
+    println!(
+        "speed-up {:.1}×; max |fast − reference| = {max_diff:.2e}",
+        rm / fm
+    );
     if n == 256 {
         let verdict = if fm <= 2.0 { "met" } else { "not met" };
         println!("goal ≤ 2 ms for 256 nodes, 1 thread: {verdict}");
