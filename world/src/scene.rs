@@ -8,7 +8,7 @@
 //! `w` = projected opening (object width + margin), `h` = projected jaw size.
 
 use crate::camera::{CameraPose, Intrinsics};
-use crate::noise::{fbm, hash01, hash_gauss, hsv, value_noise};
+use crate::noise::{fbm, hash01, hash_gauss, hsv, mix64, value_noise};
 use crate::shapes::ObjectModel;
 use crate::Category;
 use rand::seq::SliceRandom;
@@ -383,6 +383,8 @@ impl Scene {
         // table directly.
         let boxes: Vec<[f32; 5]> = placed.iter().map(|p| image_box(p, &k, &camera)).collect();
         let centre = [0.0, 0.0, camera.height_mm];
+        let rot = camera.r_table_from_camera();
+        let shadow_boxes: Vec<[f32; 4]> = placed.iter().map(|p| shadow_box(p, light)).collect();
         let mut cands = Vec::with_capacity(placed.len());
         for py in 0..h {
             let v = py as f32 + 0.5;
@@ -390,7 +392,12 @@ impl Scene {
             cands.extend(boxes.iter().filter(|b| v >= b[1] && v <= b[3]).copied());
             for px in 0..w {
                 let u = px as f32 + 0.5;
-                let d = camera.ray(&k, u, v);
+                let dc = [(u - k.cx) / k.fx, (v - k.cy) / k.fy];
+                let d = [
+                    rot[0][0] * dc[0] + rot[0][1] * dc[1] + rot[0][2],
+                    rot[1][0] * dc[0] + rot[1][1] * dc[1] + rot[1][2],
+                    rot[2][0] * dc[0] + rot[2][1] * dc[1] + rot[2][2],
+                ];
                 let zmax = cands
                     .iter()
                     .filter(|b| u >= b[0] && u <= b[2])
@@ -401,20 +408,25 @@ impl Scene {
                 if zmax > 0.0 {
                     let t_top = (zmax - camera.height_mm) / d[2];
                     let horiz = (t_table - t_top) * (d[0] * d[0] + d[1] * d[1]).sqrt();
-                    let n = ((horiz / (0.5 * grid.cell)).ceil() as usize).max(1);
-                    for s in 0..=n {
-                        let t = t_top + (t_table - t_top) * s as f32 / n as f32;
-                        let p = [
-                            centre[0] + t * d[0],
-                            centre[1] + t * d[1],
-                            centre[2] + t * d[2],
-                        ];
-                        if let Some(idx) = grid.index(p[0], p[1]) {
-                            if grid.inst[idx] > 0 && grid.height[idx] >= p[2] {
+                    let n = ((horiz / (0.7 * grid.cell)).ceil() as usize).max(1);
+                    // March in grid units, incrementally.
+                    let inv = 1.0 / grid.cell;
+                    let dt = (t_table - t_top) / n as f32;
+                    let mut gx = (centre[0] + t_top * d[0] - grid.x0) * inv;
+                    let mut gy = (centre[1] + t_top * d[1] - grid.y0) * inv;
+                    let mut z = centre[2] + t_top * d[2];
+                    let (sx, sy, sz) = (dt * d[0] * inv, dt * d[1] * inv, dt * d[2]);
+                    for _ in 0..=n {
+                        if gx >= 0.0 && gy >= 0.0 && gx < grid.nx as f32 && gy < grid.ny as f32 {
+                            let idx = gy as usize * grid.nx + gx as usize;
+                            if grid.inst[idx] > 0 && grid.height[idx] >= z {
                                 hit = Some(idx);
                                 break;
                             }
                         }
+                        gx += sx;
+                        gy += sy;
+                        z += sz;
                     }
                 }
                 let o = py * w + px;
@@ -439,15 +451,22 @@ impl Scene {
                     None => {
                         depth[o] = t_table;
                         let p = [t_table * d[0], t_table * d[1]];
-                        let shade = shadow(&grid, p, light);
+                        let near = shadow_boxes
+                            .iter()
+                            .any(|b| p[0] >= b[0] && p[0] <= b[2] && p[1] >= b[1] && p[1] <= b[3]);
+                        let shade = if near { shadow(&grid, p, light) } else { 1.0 };
                         scale(
                             table.albedo(tex_seed, p[0], p[1]),
                             exposure * (ambient + (1.0 - ambient) * light[2] * shade),
                         )
                     }
                 };
+                // Sensor noise: one hash gives each channel a triangular ±4 perturbation.
+                let bits = mix64(tex_seed ^ (o as u64).wrapping_mul(0x9E37_79B9));
                 for c in 0..3 {
-                    let noise = 2.0 * hash_gauss(tex_seed ^ c as u64, o as i64, 11);
+                    let a =
+                        ((bits >> (c * 16)) & 0xFF) as f32 + ((bits >> (c * 16 + 8)) & 0xFF) as f32;
+                    let noise = (a - 255.0) / 64.0;
                     rgb[3 * o + c] = (colour[c] * 255.0 + noise).round().clamp(0.0, 255.0) as u8;
                 }
             }
@@ -482,6 +501,20 @@ impl Scene {
         }
         self.instance_mask[y as usize * self.width as usize + x as usize]
     }
+}
+
+/// The table region an object can shadow: its footprint box stretched away from the light.
+fn shadow_box(p: &Placed, light: [f32; 3]) -> [f32; 4] {
+    let [eu, ev] = p.model.half_extents();
+    let r = (eu * eu + ev * ev).sqrt();
+    let reach = p.model.max_height() / light[2];
+    let (sx, sy) = (-light[0] * reach, -light[1] * reach);
+    [
+        p.centre[0] - r + sx.min(0.0),
+        p.centre[1] - r + sy.min(0.0),
+        p.centre[0] + r + sx.max(0.0),
+        p.centre[1] + r + sy.max(0.0),
+    ]
 }
 
 /// Fraction of direct light reaching a table point (0.45 in an object's shadow).
