@@ -1,8 +1,146 @@
-//! Not built yet: see the open issues.
+//! `sketchgrasp detect`: one image and one sketch → ranked grasps as JSON, and the image with the
+//! rotated grasp rectangles drawn on it.
+//!
+//! Weights: `--weights DIR` (a model directory: `model.toml` + `model.safetensors`); without it
+//! `models/default/` when it exists (the shipped model); otherwise `--random-weights` must be given,
+//! which runs the paper's architecture on seeded random weights (grasps are then meaningless).
+
+use anyhow::{bail, Context, Result};
+use sketchgrasp_detector::Network;
+use sketchgrasp_model::config::ModelConfig;
+use sketchgrasp_model::grasp::Grasp;
+use sketchgrasp_sketch::{load_one, Format, Selector};
+use std::path::{Path, PathBuf};
+
+/// Where the training side ships the default model, relative to the working directory.
+const DEFAULT_MODEL_DIR: &str = "models/default";
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The colour image (PNG or JPEG); both sides must be multiples of 16.
+    #[arg(long)]
+    image: PathBuf,
+    /// The sketch file (QuickDraw ndjson raw or simplified, QuickDraw .bin, or our stroke JSON).
+    #[arg(long)]
+    sketch: PathBuf,
+    /// Which sketch of the file (0-based, counting the sketches that loaded).
+    #[arg(long, default_value_t = 0)]
+    index: usize,
+    /// Model directory (model.toml + model.safetensors); default: models/default/ when present.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Use the paper's architecture with seeded random weights instead of a trained model.
+    #[arg(long, conflicts_with = "weights")]
+    random_weights: bool,
+    /// Seed of --random-weights.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// How many grasps to report.
+    #[arg(long, default_value_t = 5)]
+    top_k: usize,
+    /// Write the grasps as JSON here (default: print to stdout).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write the image with the grasps drawn on it here (PNG).
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+fn load_network(args: &Args) -> Result<Network> {
+    let dir = match (&args.weights, args.random_weights) {
+        (Some(dir), _) => dir.clone(),
+        (None, true) => {
+            eprintln!(
+                "WARNING: --random-weights: running the paper's architecture on seeded random \
+                 weights (seed {}); the grasps below mean nothing",
+                args.seed
+            );
+            return Network::random(&ModelConfig::paper(), args.seed)
+                .context("building the random network");
+        }
+        (None, false) if Path::new(DEFAULT_MODEL_DIR).is_dir() => PathBuf::from(DEFAULT_MODEL_DIR),
+        (None, false) => bail!(
+            "no model: {DEFAULT_MODEL_DIR}/ does not exist here; pass --weights DIR (model.toml + \
+             model.safetensors) or --random-weights"
+        ),
+    };
+    Network::load(&dir).with_context(|| format!("loading the model in {}", dir.display()))
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let par = sketchgrasp_model::ops::par_threads(args.threads);
+    let image = image::open(&args.image)
+        .with_context(|| format!("reading image {}", args.image.display()))?
+        .to_rgb8();
+    let (width, height) = (image.width() as usize, image.height() as usize);
+    let sketch = load_one(&args.sketch, Format::Auto, &Selector::Index(args.index))
+        .with_context(|| format!("reading sketch {}", args.sketch.display()))?;
+    let net = load_network(&args)?.with_parallelism(par);
+
+    let fc = net
+        .encode_image(image.as_raw(), width, height)
+        .with_context(|| format!("encoding image {}", args.image.display()))?;
+    let fs = net
+        .encode_sketch(&sketch)
+        .with_context(|| format!("encoding sketch {} #{}", args.sketch.display(), args.index))?;
+    let query = net.fold_query(&fs)?;
+    let grasps = net.detect(fc.view(), &query, args.top_k)?;
+
+    // A struct, not `json!`, so the fields keep the Grasp's order (x, y, w, h, theta_deg, score).
+    #[derive(serde::Serialize)]
+    struct Output<'a> {
+        grasps: &'a [Grasp],
+    }
+    let json = serde_json::to_string_pretty(&Output { grasps: &grasps })?;
+    match &args.json {
+        Some(path) => std::fs::write(path, json + "\n")
+            .with_context(|| format!("writing {}", path.display()))?,
+        None => println!("{json}"),
+    }
+    if let Some(path) = &args.png {
+        let mut canvas = image;
+        draw_grasps(&mut canvas, &grasps);
+        canvas
+            .save_with_format(path, image::ImageFormat::Png)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    eprintln!("{} grasps for a {width}×{height} image", grasps.len());
+    Ok(())
+}
+
+/// Draws each grasp as a rotated rectangle: the jaws (the two sides across the closing axis) in
+/// red, the opening sides in green; the best grasp is drawn last, on top, and thicker.
+pub fn draw_grasps(img: &mut image::RgbImage, grasps: &[Grasp]) {
+    for (rank, g) in grasps.iter().enumerate().rev() {
+        let c = g.corners();
+        let thick = if rank == 0 { 1 } else { 0 };
+        let (jaw, open) = ([230, 30, 30], [40, 200, 60]);
+        for (a, b, colour) in [(0, 1, open), (1, 2, jaw), (2, 3, open), (3, 0, jaw)] {
+            draw_line(img, c[a], c[b], colour, thick);
+        }
+    }
+}
+
+/// A line by uniform sampling (one sample per pixel of length), clipped to the image.
+fn draw_line(img: &mut image::RgbImage, a: [f32; 2], b: [f32; 2], colour: [u8; 3], thick: i64) {
+    let len = ((b[0] - a[0]).hypot(b[1] - a[1])).ceil().max(1.0);
+    if !len.is_finite() || len > 1.0e5 {
+        return;
+    }
+    let steps = len as usize;
+    for i in 0..=steps {
+        let t = i as f32 / steps as f32;
+        let (x, y) = (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]));
+        for dy in -thick..=thick {
+            for dx in -thick..=thick {
+                let (px, py) = (x.round() as i64 + dx, y.round() as i64 + dy);
+                if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {
+                    img.put_pixel(px as u32, py as u32, image::Rgb(colour));
+                }
+            }
+        }
+    }
 }
