@@ -78,6 +78,8 @@ struct RawParams {
 /// once they have grown to the largest graph seen.
 #[derive(Default, Debug)]
 pub struct Scratch {
+    points: Vec<f32>,
+    neighbours: Option<crate::preprocess::Neighbours>,
     z: Vec<f32>,
     ab: Vec<f32>,
     proj: Vec<f32>,
@@ -282,19 +284,28 @@ impl GraphSketchEncoder {
     ) -> Result<(), GraphError> {
         assert_eq!(out.len(), self.channels, "Fs buffer must have C elements");
         validate_graph(graph)?;
-        let nb = graph.neighbours();
+        let nb = scratch
+            .neighbours
+            .get_or_insert_with(|| crate::preprocess::Neighbours {
+                offsets: Vec::new(),
+                indices: Vec::new(),
+            });
+        graph.neighbours_into(nb);
+        let nb = &*nb;
         let n = graph.num_nodes();
         let h = self.hidden;
         let width = 4 * h;
         scratch.z.resize(n * width, 0.0);
         scratch.ab.resize(n * 2 * h, 0.0);
-        let pts: Vec<f32> = graph.nodes.iter().flatten().copied().collect();
+        scratch.points.clear();
+        scratch.points.extend(graph.nodes.iter().flatten());
+        let pts = &scratch.points;
         for l in 0..4 {
             let bias = &self.raw.conv_b[l];
             {
                 // x_{l-1} is the column block (l-1)·H..l·H of z (the points for layer 0).
                 let input = if l == 0 {
-                    MatRef::from_row_major_slice(&pts, n, 2)
+                    MatRef::from_row_major_slice(pts, n, 2)
                 } else {
                     MatRef::from_row_major_slice(&scratch.z, n, width).subcols((l - 1) * h, h)
                 };

@@ -106,29 +106,40 @@ impl StrokeGraph {
     /// the same stroke). Edges naming nodes that do not exist are ignored here
     /// (`gcn::validate_graph` rejects them).
     pub fn neighbours(&self) -> Neighbours {
+        let mut nb = Neighbours {
+            offsets: Vec::new(),
+            indices: Vec::new(),
+        };
+        self.neighbours_into(&mut nb);
+        nb
+    }
+
+    /// [`StrokeGraph::neighbours`] into reused buffers.
+    pub fn neighbours_into(&self, nb: &mut Neighbours) {
         let n = self.nodes.len();
         let valid = |e: &&[u32; 2]| (e[0] as usize) < n && (e[1] as usize) < n;
-        let mut degree = vec![1u32; n];
+        // offsets[i + 1] first counts node i's entries (itself + its out-edges), then is summed.
+        nb.offsets.clear();
+        nb.offsets.resize(n + 1, 1);
+        nb.offsets[0] = 0;
         for e in self.edges.iter().filter(valid) {
-            degree[e[0] as usize] += 1;
+            nb.offsets[e[0] as usize + 1] += 1;
         }
-        let mut offsets = Vec::with_capacity(n + 1);
-        offsets.push(0u32);
-        for d in &degree {
-            offsets.push(offsets.last().expect("non-empty") + d);
-        }
-        let mut indices = vec![0u32; *offsets.last().expect("non-empty") as usize];
-        let mut fill: Vec<u32> = offsets[..n].to_vec();
         for i in 0..n {
-            indices[fill[i] as usize] = i as u32;
-            fill[i] += 1;
+            nb.offsets[i + 1] += nb.offsets[i];
         }
+        nb.indices.clear();
+        nb.indices.resize(nb.offsets[n] as usize, 0);
+        // Fill cursor per node: start at its offset; self first.
+        for i in 0..n {
+            nb.indices[nb.offsets[i] as usize] = i as u32;
+        }
+        let mut fill: Vec<u32> = nb.offsets[..n].iter().map(|o| o + 1).collect();
         for e in self.edges.iter().filter(valid) {
             let i = e[0] as usize;
-            indices[fill[i] as usize] = e[1];
+            nb.indices[fill[i] as usize] = e[1];
             fill[i] += 1;
         }
-        Neighbours { offsets, indices }
     }
 
     /// Builds a graph from per-stroke node lists (already preprocessed), with the edge rule above.
