@@ -2,7 +2,8 @@
 //!
 //! [`Weights`] is a store that layers *take* tensors from by name with the shape they expect; once a
 //! model is built, [`Weights::finish`] fails naming every tensor nobody took, so a renamed layer or a
-//! file for another architecture never loads silently. Every failure names the tensor.
+//! file for another architecture never loads silently. Every failure names the tensor. BN's
+//! `*.num_batches_tracked` counters (int64 in torchvision state dicts) are skipped on load.
 
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, BTreeSet};
@@ -86,6 +87,10 @@ impl Weights {
         })?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.iter() {
+            // torchvision state dicts carry BN's int64 step counter; inference has no use for it.
+            if name.ends_with(".num_batches_tracked") {
+                continue;
+            }
             let raw = view.data();
             let data: Vec<f32> = match view.dtype() {
                 Dtype::F32 => raw

@@ -1,8 +1,302 @@
-//! Not built yet: see the open issues.
+//! `sketchgrasp bench trunk`: the ResNet-50 trunk (conv1..layer3), our forward pass against ONNX
+//! Runtime on the same weights and input, interleaved in one run (ours, ORT, ours, ORT, ...) so that
+//! load from other processes hits both alike. Reports medians after a warm-up.
+//!
+//! With `--vs ort` the weights go to a temporary safetensors file and the input to raw f32;
+//! `scripts/ort_trunk.py` (run with the Python of `scripts/python-env.sh`) builds the ONNX graph from
+//! them, answers timed runs over stdin/stdout and writes its output back for the comparison.
+
+use anyhow::{bail, Context, Result};
+use sketchgrasp_model::config::TrunkConfig;
+use sketchgrasp_model::ops::par_threads;
+use sketchgrasp_model::{normalize_imagenet_rgb8, save_named, Nhwc, Tensor, Trunk, Weights};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::time::Instant;
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Input height in pixels.
+    #[arg(long, default_value_t = 480)]
+    height: usize,
+    /// Input width in pixels.
+    #[arg(long, default_value_t = 640)]
+    width: usize,
+    /// Threads for ours and for ONNX Runtime (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Trunk weights (torchvision names); seeded random weights when absent.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Seed of the random weights and input.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Compare against this peer (only `ort`).
+    #[arg(long, value_parser = ["ort"])]
+    vs: Option<String>,
+    /// Timed runs (median reported); at least 5.
+    #[arg(long, default_value_t = 5)]
+    runs: usize,
+    /// Untimed warm-up runs.
+    #[arg(long, default_value_t = 1)]
+    warmup: usize,
+    /// Write the results as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+pub fn run(args: Args) -> Result<()> {
+    if args.runs < 5 {
+        bail!("--runs must be at least 5 (got {})", args.runs);
+    }
+    let threads = if args.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        args.threads
+    };
+    let config = TrunkConfig::resnet50();
+    let tensors = match &args.weights {
+        Some(path) => {
+            let w = Weights::load(path)?;
+            let names: Vec<String> = w.names().map(str::to_string).collect();
+            let mut out = Vec::new();
+            let mut w2 = w.clone();
+            for n in names {
+                let shape = w.shape(&n).expect("listed").to_vec();
+                let data = w2.take(&n, &shape)?;
+                out.push(sketchgrasp_model::NamedTensor::new(n, shape, data));
+            }
+            out
+        }
+        None => Trunk::random_weights(&config, args.seed),
+    };
+    let mut w = Weights::from_tensors("trunk weights", tensors.clone())?;
+    let trunk = Trunk::new(&config, &mut w, "")?;
+    w.finish()?;
+
+    let shape = Nhwc::new(1, args.height, args.width, 3);
+    let out_shape = trunk.output_shape(shape)?;
+    let gmacs = trunk.macs(shape)? as f64 / 1e9;
+    let input = random_image(args.height, args.width, args.seed)?;
+    let par = par_threads(threads);
+    eprintln!(
+        "trunk ResNet-50 conv1..layer3, input {shape}, output {out_shape}, {gmacs:.2} GMAC, {threads} thread(s)"
+    );
+
+    let mut ort = match args.vs.as_deref() {
+        Some("ort") => Some(OrtPeer::start(&tensors, &input, threads, args.warmup)?),
+        _ => None,
+    };
+    let mut out = Tensor::zeros(out_shape);
+    for _ in 0..args.warmup {
+        trunk.forward_into(input.view(), out.view_mut(), par)?;
+    }
+    let (mut ours, mut theirs) = (Vec::new(), Vec::new());
+    for i in 0..args.runs {
+        let t0 = Instant::now();
+        trunk.forward_into(input.view(), out.view_mut(), par)?;
+        ours.push(t0.elapsed().as_secs_f64() * 1e3);
+        if let Some(p) = ort.as_mut() {
+            theirs.push(p.run_once()?);
+        }
+        eprintln!(
+            "run {}: ours {:.1} ms{}",
+            i + 1,
+            ours[i],
+            theirs
+                .get(i)
+                .map_or(String::new(), |t| format!(", ort {t:.1} ms"))
+        );
+    }
+    let ours_ms = median(&ours);
+    let mut report = serde_json::json!({
+        "model": "resnet50 conv1..layer3",
+        "height": args.height,
+        "width": args.width,
+        "threads": threads,
+        "runs": args.runs,
+        "weights": args.weights.as_ref().map_or("random".to_string(), |p| p.display().to_string()),
+        "gmacs": gmacs,
+        "ours_ms": ours_ms,
+        "ours_ms_all": ours,
+        "ours_gflops": 2.0 * gmacs / (ours_ms / 1e3),
+    });
+    if let Some(p) = ort {
+        let ort_out = p.finish(out_shape)?;
+        let ort_ms = median(&theirs);
+        let scale = ort_out.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let diff = out
+            .data()
+            .iter()
+            .zip(&ort_out)
+            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+        let max_rel_err = diff / scale.max(f32::MIN_POSITIVE);
+        let o = report.as_object_mut().expect("object");
+        o.insert("ort_ms".into(), ort_ms.into());
+        o.insert("ort_ms_all".into(), theirs.into());
+        o.insert("ort_gflops".into(), (2.0 * gmacs / (ort_ms / 1e3)).into());
+        o.insert("ratio".into(), (ours_ms / ort_ms).into());
+        o.insert("max_rel_err".into(), (max_rel_err as f64).into());
+        o.insert("max_abs_ort".into(), (scale as f64).into());
+    }
+    let text = serde_json::to_string_pretty(&report)?;
+    println!("{text}");
+    if let Some(path) = &args.json {
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
+}
+
+/// A seeded RGB8 image (smooth gradients plus noise, like a camera frame), ImageNet-normalised.
+fn random_image(h: usize, w: usize, seed: u64) -> Result<Tensor> {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut rgb = Vec::with_capacity(h * w * 3);
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                // xorshift64: cheap, deterministic noise.
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let noise = (state >> 56) as f32 / 255.0;
+                let base = ((x * (c + 1) + y * (3 - c)) % 256) as f32 / 255.0;
+                rgb.push(((0.7 * base + 0.3 * noise) * 255.0) as u8);
+            }
+        }
+    }
+    Ok(normalize_imagenet_rgb8(&rgb, h, w)?)
+}
+
+/// The ONNX Runtime side: a Python process answering timed runs.
+struct OrtPeer {
+    child: Child,
+    stdin: ChildStdin,
+    stdout: BufReader<ChildStdout>,
+    dir: PathBuf,
+}
+
+impl OrtPeer {
+    fn start(
+        tensors: &[sketchgrasp_model::NamedTensor],
+        input: &Tensor,
+        threads: usize,
+        warmup: usize,
+    ) -> Result<Self> {
+        let root = repo_root()?;
+        let env = Command::new(root.join("scripts/python-env.sh"))
+            .stderr(Stdio::inherit())
+            .output()
+            .context("running scripts/python-env.sh")?;
+        if !env.status.success() {
+            bail!("scripts/python-env.sh failed ({})", env.status);
+        }
+        let python = String::from_utf8(env.stdout)?.trim().to_string();
+        let dir =
+            std::env::temp_dir().join(format!("sketchgrasp-bench-trunk-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        save_named(&dir.join("weights.safetensors"), tensors)?;
+        let bytes: Vec<u8> = input.data().iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(dir.join("input.f32"), bytes)?;
+        let s = input.shape();
+        let mut child = Command::new(&python)
+            .arg(root.join("scripts/ort_trunk.py"))
+            .arg("--weights")
+            .arg(dir.join("weights.safetensors"))
+            .arg("--input")
+            .arg(dir.join("input.f32"))
+            .arg("--shape")
+            .arg(format!("{},{},{},{}", s.n, s.h, s.w, s.c))
+            .arg("--threads")
+            .arg(threads.to_string())
+            .arg("--warmup")
+            .arg(warmup.to_string())
+            .arg("--output")
+            .arg(dir.join("output.f32"))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting {python} scripts/ort_trunk.py"))?;
+        let stdin = child.stdin.take().context("ORT stdin")?;
+        let stdout = BufReader::new(child.stdout.take().context("ORT stdout")?);
+        let mut peer = Self {
+            child,
+            stdin,
+            stdout,
+            dir,
+        };
+        let line = peer.read_line()?;
+        if !line.starts_with("ready") {
+            bail!("ONNX Runtime peer did not start: {line:?}");
+        }
+        Ok(peer)
+    }
+
+    fn read_line(&mut self) -> Result<String> {
+        let mut line = String::new();
+        if self.stdout.read_line(&mut line)? == 0 {
+            bail!("the ONNX Runtime peer exited early (see its messages above)");
+        }
+        Ok(line.trim().to_string())
+    }
+
+    fn run_once(&mut self) -> Result<f64> {
+        writeln!(self.stdin, "run")?;
+        self.stdin.flush()?;
+        let line = self.read_line()?;
+        line.strip_prefix("ms ")
+            .and_then(|v| v.parse().ok())
+            .with_context(|| format!("unexpected answer from the ONNX Runtime peer: {line:?}"))
+    }
+
+    fn finish(mut self, shape: Nhwc) -> Result<Vec<f32>> {
+        writeln!(self.stdin, "quit")?;
+        self.stdin.flush()?;
+        let status = self.child.wait()?;
+        if !status.success() {
+            bail!("the ONNX Runtime peer failed ({status})");
+        }
+        let path = self.dir.join("output.f32");
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        if bytes.len() != shape.len() * 4 {
+            bail!(
+                "ONNX Runtime output has {} values, expected {} ({shape})",
+                bytes.len() / 4,
+                shape.len()
+            );
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+        Ok(bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    }
+}
+
+/// The repository root: the first ancestor of the working directory holding
+/// `scripts/ort_trunk.py`, else the one this binary was built from.
+fn repo_root() -> Result<PathBuf> {
+    let cwd = std::env::current_dir()?;
+    for dir in cwd.ancestors() {
+        if dir.join("scripts/ort_trunk.py").is_file() {
+            return Ok(dir.to_path_buf());
+        }
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    if built.join("scripts/ort_trunk.py").is_file() {
+        return Ok(built);
+    }
+    bail!("cannot find scripts/ort_trunk.py: run from inside the repository")
 }
