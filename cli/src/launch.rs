@@ -1,8 +1,100 @@
-//! Not built yet: see the open issues.
+//! `sketchgrasp launch FILE.toml`: validate a launch graph, then spawn and supervise it until
+//! Ctrl-C / SIGTERM (exit 0), a `required` node ends, or every node has ended.
+//!
+//! The whole file is checked before anything starts; `--check` stops there. The graph format
+//! is documented in the `sketchgrasp-launch` crate and in `launch/README.md`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use sketchgrasp_launch::{
+    shutdown_on_termination_signals, LaunchOptions, Launcher, Plan, PrefixChoice, StopReason,
+};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The launch graph (TOML).
+    file: PathBuf,
+    /// Only validate the graph and print the start plan; start nothing.
+    #[arg(long)]
+    check: bool,
+    /// iceoryx2 prefix for this run, overriding the file's `[graph] prefix`.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Do not print the nodes' output (lifecycle events are still printed).
+    #[arg(long)]
+    quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let plan = Plan::from_file(&args.file)?;
+    if args.check {
+        print_plan(&plan, args.prefix.as_deref());
+        return Ok(());
+    }
+    let options = LaunchOptions {
+        prefix: args.prefix,
+        print_output: !args.quiet,
+        ..LaunchOptions::default()
+    };
+    let graph = Launcher::start_with(plan, options)
+        .with_context(|| format!("starting {}", args.file.display()))?;
+    eprintln!("[launch] iceoryx2 prefix {}", graph.prefix());
+    shutdown_on_termination_signals(graph.shutdown_handle())
+        .context("installing the SIGINT/SIGTERM handler")?;
+    let outcome = graph.wait();
+    for node in &outcome.nodes {
+        let exit = node
+            .last_exit
+            .as_ref()
+            .map_or_else(|| "never ran".to_string(), ToString::to_string);
+        eprintln!(
+            "[launch] {:<20} {:?}, {} restart(s), {exit}",
+            node.name, node.state, node.restarts
+        );
+    }
+    if !outcome.stuck.is_empty() {
+        anyhow::bail!("processes survived SIGKILL: {}", outcome.stuck.join(", "));
+    }
+    if outcome.exit_code() == 0 {
+        return Ok(());
+    }
+    match &outcome.reason {
+        StopReason::RequiredNodeStopped {
+            node,
+            exit,
+            gave_up,
+        } => {
+            let how = if *gave_up { ", restarts exhausted" } else { "" };
+            anyhow::bail!("required node {node:?} ended ({exit}{how})")
+        }
+        StopReason::AllExited => anyhow::bail!("not every node ended successfully"),
+        StopReason::Requested => anyhow::bail!("shutdown did not complete cleanly"),
+    }
+}
+
+fn print_plan(plan: &Plan, prefix: Option<&str>) {
+    let prefix = match (prefix, &plan.prefix) {
+        (Some(p), _) => p,
+        (None, PrefixChoice::Fixed(p)) => p.as_str(),
+        (None, PrefixChoice::Auto) => "(unique per run)",
+    };
+    println!("graph {:?} from {}: valid", plan.name, plan.origin);
+    println!("  iceoryx2 prefix: {prefix}");
+    println!(
+        "  shutdown: SIGINT, {:.1} s, SIGTERM, {:.1} s, SIGKILL",
+        plan.sigint_grace.as_secs_f64(),
+        plan.sigterm_grace.as_secs_f64()
+    );
+    println!("  start order:");
+    for (i, node) in plan.nodes.iter().enumerate() {
+        let required = if node.required { ", required" } else { "" };
+        println!(
+            "  {:>2}. {:<20} {} (restart {:?}{required})",
+            i + 1,
+            node.name,
+            node.executable.display(),
+            node.restart.policy
+        );
+    }
 }
