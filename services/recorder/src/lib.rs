@@ -1,1 +1,377 @@
-//! placeholder
+//! The recorder process: an ordinary subscriber of any set of pipeline services that writes what
+//! it receives into an MCAP file (see `sketchgrasp-recording` for the file contract and schemas).
+//!
+//! It never publishes and never slows the pipeline: it takes samples as they come, stamps each with
+//! its own receive time (log time; one wall-clock reading at start plus the monotonic clock since,
+//! so it never goes backwards), and uses the message's capture time as publish time. The image
+//! overlays carry the capture time of their image, so Foxglove shows them on exactly that frame.
+//! SIGINT/SIGTERM (Ctrl-C) end the loop and the file is finished: summary, index, rename from
+//! `.mcap.active`.
+//!
+//! ```no_run
+//! use clap::Parser;
+//! let args = sketchgrasp_recorder::Args::parse_from([
+//!     "sketchgrasp-recorder", "--prefix", "sg_run1_", "--out", "run.mcap", "--exclude", "camera/frame",
+//! ]);
+//! let files = sketchgrasp_recorder::run(&args).unwrap();
+//! ```
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use sketchgrasp_ipc_types::{self as ipc, names};
+use sketchgrasp_recording::convert;
+use sketchgrasp_recording::model::{LogLevel, LogLine};
+use sketchgrasp_recording::schemas::{self, Encoded};
+use sketchgrasp_recording::writer::{McapWriter, Split, WriterOptions};
+use sketchgrasp_service_runtime::{now_ns, unix_now_ns, Flow, Input, Runtime, Wake};
+
+/// Services recorded when `--topics` is not given: everything but the feature tensors, which are
+/// large (a 640×480 image's Fc is 4.9 MB per frame) and derived from the rest.
+pub const DEFAULT_SERVICES: [&str; 5] = [
+    names::CAMERA_FRAME,
+    names::SKETCH_QUERY,
+    names::GRASP_DETECTIONS,
+    names::GRASP_COMMAND,
+    names::GRASP_OUTCOME,
+];
+
+#[derive(clap::Args, Clone, Debug)]
+pub struct RecordArgs {
+    /// Output file; written as FILE.mcap.active and renamed when finished.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Services to record (comma separated or repeated), e.g. `camera/frame,sketch/query`;
+    /// default: all but the feature tensors.
+    #[arg(long, value_delimiter = ',')]
+    pub topics: Vec<String>,
+    /// Services not to record.
+    #[arg(long, value_delimiter = ',')]
+    pub exclude: Vec<String>,
+    /// Start a new file after this many bytes (FILE_0000.mcap, FILE_0001.mcap, ...).
+    #[arg(long, conflicts_with = "split_duration")]
+    pub split_size: Option<u64>,
+    /// Start a new file after this many seconds of recording.
+    #[arg(long)]
+    pub split_duration: Option<f64>,
+}
+
+#[derive(clap::Parser, Clone, Debug)]
+#[command(
+    name = "sketchgrasp-recorder",
+    about = "Records pipeline services into an MCAP file"
+)]
+pub struct Args {
+    /// iceoryx2 prefix of the run to record.
+    #[arg(long)]
+    pub prefix: String,
+    /// Node name.
+    #[arg(long, default_value = "recorder")]
+    pub name: String,
+    #[command(flatten)]
+    pub record: RecordArgs,
+}
+
+/// A `--topics`/`--exclude` name that is not a pipeline service.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownService {
+    pub name: String,
+}
+
+impl std::fmt::Display for UnknownService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "unknown service {:?}; the pipeline's services are: {}",
+            self.name,
+            names::ALL.join(", ")
+        )
+    }
+}
+
+impl std::error::Error for UnknownService {}
+
+fn known(name: &str) -> Result<&'static str, UnknownService> {
+    // Accept MCAP-style names too (`/camera/frame`), since that is what `info` shows.
+    let bare = name.trim().trim_start_matches('/');
+    names::ALL
+        .into_iter()
+        .find(|s| *s == bare)
+        .ok_or_else(|| UnknownService {
+            name: name.to_string(),
+        })
+}
+
+/// The services to record, in stage order.
+pub fn select_services(
+    topics: &[String],
+    exclude: &[String],
+) -> Result<Vec<&'static str>, UnknownService> {
+    let chosen: Vec<&'static str> = if topics.is_empty() {
+        DEFAULT_SERVICES.to_vec()
+    } else {
+        topics.iter().map(|t| known(t)).collect::<Result<_, _>>()?
+    };
+    let excluded: Vec<&'static str> = exclude.iter().map(|t| known(t)).collect::<Result<_, _>>()?;
+    Ok(names::ALL
+        .into_iter()
+        .filter(|s| chosen.contains(s) && !excluded.contains(s))
+        .collect())
+}
+
+impl RecordArgs {
+    pub fn writer_options(&self) -> anyhow::Result<WriterOptions> {
+        let split = match (self.split_size, self.split_duration) {
+            (Some(b), _) => Some(Split::Bytes(b)),
+            (None, Some(s)) => {
+                anyhow::ensure!(
+                    s.is_finite() && s > 0.0,
+                    "--split-duration must be a positive number of seconds, got {s}"
+                );
+                Some(Split::DurationNs((s * 1e9) as u64))
+            }
+            (None, None) => None,
+        };
+        Ok(WriterOptions {
+            split,
+            ..WriterOptions::default()
+        })
+    }
+}
+
+enum Port {
+    Frame(Input<[u8]>),
+    Query(Input<ipc::SketchQuery>),
+    Features(Input<[f32]>, &'static str),
+    Detections(Input<ipc::GraspDetections>),
+    Command(Input<ipc::GraspCommand>),
+    Outcome(Input<ipc::GraspOutcome>),
+}
+
+impl Port {
+    fn open(rt: &Runtime, service: &'static str) -> anyhow::Result<Port> {
+        Ok(match service {
+            names::CAMERA_FRAME => Port::Frame(rt.slice_input::<u8>(service)?),
+            names::SKETCH_QUERY => Port::Query(rt.input::<ipc::SketchQuery>(service)?),
+            names::SKETCH_FEATURES | names::IMAGE_FEATURES => {
+                Port::Features(rt.slice_input::<f32>(service)?, service)
+            }
+            names::GRASP_DETECTIONS => Port::Detections(rt.input::<ipc::GraspDetections>(service)?),
+            names::GRASP_COMMAND => Port::Command(rt.input::<ipc::GraspCommand>(service)?),
+            names::GRASP_OUTCOME => Port::Outcome(rt.input::<ipc::GraspOutcome>(service)?),
+            other => anyhow::bail!("service {other:?} has no recorder"),
+        })
+    }
+
+    fn attach(&self) -> sketchgrasp_service_runtime::Attach<'_> {
+        match self {
+            Port::Frame(i) => i.wait(),
+            Port::Query(i) => i.wait(),
+            Port::Features(i, _) => i.wait(),
+            Port::Detections(i) => i.wait(),
+            Port::Command(i) => i.wait(),
+            Port::Outcome(i) => i.wait(),
+        }
+    }
+
+    /// Takes every waiting sample, converts and encodes it. Bad samples are reported and skipped:
+    /// a recorder must not die of one malformed message.
+    fn drain(&self, out: &mut Vec<(Encoded, u64)>, bad: &mut Vec<String>) -> anyhow::Result<()> {
+        macro_rules! each {
+            ($input:expr, |$h:ident, $p:ident| $body:expr) => {
+                while let Some(sample) = $input
+                    .subscriber
+                    .receive()
+                    .map_err(|e| anyhow::anyhow!("receiving from {}: {e:?}", $input.service))?
+                {
+                    let $h = sample.user_header();
+                    let $p = sample.payload();
+                    let t = $h.capture_time_unix_ns;
+                    let encoded: Result<Vec<Encoded>, String> = $body;
+                    match encoded {
+                        Ok(v) => out.extend(v.into_iter().map(|e| (e, t))),
+                        Err(e) => bad.push(e),
+                    }
+                }
+            };
+        }
+        match self {
+            Port::Frame(i) => each!(i, |h, p| convert::frame_from_ipc(h, p)
+                .map(|f| schemas::encode_frame(&f).into())
+                .map_err(|e| e.to_string())),
+            Port::Query(i) => each!(i, |h, p| convert::query_from_ipc(h, p)
+                .map(|q| vec![schemas::encode_query(&q)])
+                .map_err(|e| e.to_string())),
+            Port::Features(i, service) => {
+                let (topic, image) = if *service == names::IMAGE_FEATURES {
+                    (schemas::TOPIC_IMAGE_FEATURES, true)
+                } else {
+                    (schemas::TOPIC_SKETCH_FEATURES, false)
+                };
+                each!(i, |h, p| Ok(vec![schemas::encode_tensor(
+                    topic,
+                    service,
+                    &convert::features_from_ipc(h, p, image)
+                )]))
+            }
+            Port::Detections(i) => each!(i, |h, p| Ok(schemas::encode_detections(
+                &convert::detections_from_ipc(h, p)
+            )
+            .into())),
+            Port::Command(i) => each!(i, |h, p| Ok(vec![schemas::encode_command(
+                &convert::command_from_ipc(h, p)
+            )])),
+            Port::Outcome(i) => each!(i, |h, p| Ok(vec![schemas::encode_outcome(
+                &convert::outcome_from_ipc(h, p)
+            )])),
+        }
+        Ok(())
+    }
+}
+
+/// Log times: the wall clock read once, advanced by the monotonic clock, so a clock step (NTP)
+/// cannot make the recording's time go backwards.
+struct Clock {
+    unix0: u64,
+    mono0: u64,
+}
+
+impl Clock {
+    fn new() -> Self {
+        Self {
+            unix0: unix_now_ns(),
+            mono0: now_ns(),
+        }
+    }
+    fn now(&self) -> u64 {
+        self.unix0 + now_ns().saturating_sub(self.mono0)
+    }
+}
+
+fn log_line(clock: &Clock, level: LogLevel, message: String) -> Encoded {
+    schemas::encode_log(&LogLine {
+        time_ns: clock.now(),
+        level,
+        name: "recorder".into(),
+        message,
+        file: file!().into(),
+        line: line!(),
+    })
+}
+
+/// Records until SIGINT/SIGTERM, then finishes the file(s) and returns their paths.
+pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
+    let services = select_services(&args.record.topics, &args.record.exclude)?;
+    anyhow::ensure!(
+        !services.is_empty(),
+        "nothing to record: --exclude removed every selected service"
+    );
+    let options = args.record.writer_options()?;
+    let mut writer = McapWriter::create(&args.record.out, options)
+        .with_context(|| format!("cannot record to {}", args.record.out.display()))?;
+    let rt = Runtime::new(&args.prefix, &args.name)?;
+    let ports = services
+        .iter()
+        .map(|s| Port::open(&rt, s))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let attachments: Vec<_> = ports.iter().map(Port::attach).collect();
+    let clock = Clock::new();
+    // Readiness line for launch files and tests: every subscriber exists from here on.
+    println!(
+        "[recorder] recording {} to {}",
+        services.join(", "),
+        args.record.out.display()
+    );
+    writer.write(
+        &log_line(
+            &clock,
+            LogLevel::Info,
+            format!("recording {}", services.join(", ")),
+        ),
+        clock.now(),
+        clock.now(),
+    )?;
+
+    let mut failure: Option<anyhow::Error> = None;
+    let mut batch = Vec::new();
+    let mut bad = Vec::new();
+    let mut written = 0u64;
+    // A periodic chunk flush bounds what a killed recorder loses to about a second.
+    let flush_every = Duration::from_secs(1);
+    let exit = rt.run(&attachments, Some(flush_every), |wake| {
+        let result = match wake {
+            Wake::Input(i) => ports[i].drain(&mut batch, &mut bad).and_then(|()| {
+                let now = clock.now();
+                for (msg, publish) in batch.drain(..) {
+                    writer.write(&msg, now, publish)?;
+                    written += 1;
+                }
+                for e in bad.drain(..) {
+                    eprintln!("[recorder] skipped a bad message: {e}");
+                    writer.write(&log_line(&clock, LogLevel::Warning, e), now, now)?;
+                }
+                Ok(())
+            }),
+            Wake::Tick => writer.flush().map_err(Into::into),
+            Wake::PeerDied(_) | Wake::Deadline(_) => Ok(()),
+        };
+        match result {
+            Ok(()) => Flow::Continue,
+            Err(e) => {
+                failure = Some(e);
+                Flow::Stop
+            }
+        }
+    })?;
+    if let Some(e) = failure {
+        // Finish what was written before failing; the error still goes out.
+        let _ = writer.finish();
+        return Err(e);
+    }
+    let now = clock.now();
+    writer.write(
+        &log_line(
+            &clock,
+            LogLevel::Info,
+            format!("stopped ({exit:?}) after {written} messages"),
+        ),
+        now,
+        now,
+    )?;
+    Ok(writer.finish()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn s(v: &[&str]) -> Vec<String> {
+        v.iter().map(|x| x.to_string()).collect()
+    }
+
+    #[test]
+    fn selection_defaults_filters_and_rejects_unknown_names() {
+        assert_eq!(
+            select_services(&[], &[]).unwrap(),
+            DEFAULT_SERVICES.to_vec()
+        );
+        assert_eq!(
+            select_services(&s(&["/image/features", "camera/frame"]), &[]).unwrap(),
+            vec![names::CAMERA_FRAME, names::IMAGE_FEATURES]
+        );
+        assert_eq!(
+            select_services(&[], &s(&["camera/frame"])).unwrap(),
+            vec![
+                names::SKETCH_QUERY,
+                names::GRASP_DETECTIONS,
+                names::GRASP_COMMAND,
+                names::GRASP_OUTCOME
+            ]
+        );
+        let err = select_services(&s(&["camera/frames"]), &[]).unwrap_err();
+        assert!(err.to_string().contains("\"camera/frames\""), "{err}");
+        assert!(err.to_string().contains("grasp/outcome"), "{err}");
+        assert!(select_services(&[], &s(&["bogus"])).is_err());
+    }
+}
