@@ -3,7 +3,7 @@
 //!
 //! - [`formats`]: QuickDraw ndjson (raw and simplified), QuickDraw `.bin`, our stroke JSON; files of
 //!   many sketches, with bad records reported and skipped.
-//! - [`preprocess`]: align/scale to 0-255, RDP, the node cap, normalisation, the stroke graph
+//! - [`mod@preprocess`]: align/scale to 0-255, RDP, the node cap, normalisation, the stroke graph
 //!   ([`StrokeGraph`], the shared input of the runtime and training).
 //! - [`gcn`]: the paper's EdgeConv GCN on faer, with its literal reference.
 //! - [`image_encoder`]: the paper's image variant (raster → ResNet trunk → pool → linear).
