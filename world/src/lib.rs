@@ -20,15 +20,38 @@
 
 pub mod camera;
 pub mod category;
+pub mod dataset;
 pub mod draw;
+pub mod eval;
 pub mod metrics;
 mod noise;
 pub mod scene;
 mod shapes;
 pub mod sketches;
+pub mod vmrd;
 
 pub use camera::{CameraPose, Intrinsics};
 pub use category::{Category, UnknownCategory};
 pub use metrics::{grasp_matches, is_correct, jaccard, Metrics};
 pub use scene::{Instance, Scene, SceneConfig, SceneError, TableGrasp};
 pub use sketches::{generate_sketch, SketchSplit, Strokes};
+
+/// A dataset file could not be read or is malformed; names the file (and the line where known).
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("{file}: {source}")]
+    Io {
+        file: String,
+        source: std::io::Error,
+    },
+    #[error("{file}:{line}: {message}")]
+    Parse {
+        file: String,
+        line: usize,
+        message: String,
+    },
+    #[error("{file}: {message}")]
+    Invalid { file: String, message: String },
+    #[error("{file}: missing {what}")]
+    Missing { file: String, what: String },
+}
