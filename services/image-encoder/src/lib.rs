@@ -1,1 +1,154 @@
-//! placeholder
+//! The image encoder process: the newest `camera/frame` → ImageNet normalisation → ResNet trunk
+//! (conv1..layer3) → Fc, NHWC `1 × H/16 × W/16 × C`, computed directly into a loaned
+//! `image/features` sample, which the detector then reads in place: the feature map is never
+//! copied between processes.
+//!
+//! Stale frames are dropped: when several frames wait, only the newest is encoded. A frame whose
+//! payload does not match its header (or whose size the shared memory was not sized for) is
+//! logged and skipped.
+
+use anyhow::{bail, Context};
+use faer::Par;
+use sketchgrasp_ipc_types::{names, split_frame, Header, Stage, TensorMeta};
+use sketchgrasp_model::{normalize_imagenet_rgb8_into, Nhwc, Tensor, TensorView, TensorViewMut};
+use sketchgrasp_service_runtime::{
+    log, now_ns, CommonArgs, Flow, ModelArgs, Runtime, StampExt, Wake,
+};
+
+const NAME: &str = "image-encoder";
+
+#[derive(clap::Parser, Clone, Debug)]
+#[command(
+    name = "sketchgrasp-image-encoder",
+    about = "camera/frame -> image/features"
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Largest frame the shared memory is sized for (default: the model's input size).
+    #[arg(long)]
+    pub max_width: Option<u32>,
+    #[arg(long)]
+    pub max_height: Option<u32>,
+    /// Threads for the trunk (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+}
+
+/// Checks a frame header against its payload and the network's stride.
+pub fn check_frame(
+    h: &Header,
+    payload_len: usize,
+    stride: usize,
+) -> anyhow::Result<(usize, usize)> {
+    let (w, h_) = (h.frame.width as usize, h.frame.height as usize);
+    if w == 0 || h_ == 0 || w % stride != 0 || h_ % stride != 0 {
+        bail!(
+            "frame {} is {w}x{h_}: both sides must be positive multiples of {stride}",
+            h.seq
+        );
+    }
+    let expected = sketchgrasp_ipc_types::frame_len(w, h_);
+    if payload_len != expected {
+        bail!(
+            "frame {} payload has {payload_len} bytes, a {w}x{h_} frame needs {expected}",
+            h.seq
+        );
+    }
+    Ok((w, h_))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let net = args.model.load()?;
+    let cfg = net.config().clone();
+    let stride = cfg.trunk.stride();
+    let channels = cfg.feature_channels();
+    let max_w = args.max_width.unwrap_or(cfg.input.width as u32) as usize;
+    let max_h = args.max_height.unwrap_or(cfg.input.height as u32) as usize;
+    let max_len = (max_w / stride) * (max_h / stride) * channels;
+    let par = if args.threads == 1 {
+        Par::Seq
+    } else {
+        Par::rayon(args.threads)
+    };
+    let rt = Runtime::new(&args.common.prefix, args.common.node_name(NAME))?;
+    let frames = rt.slice_input::<u8>(names::CAMERA_FRAME)?;
+    let out = rt.slice_output::<f32>(names::IMAGE_FEATURES, max_len)?;
+    log!(
+        NAME,
+        "image-encoder ready (C = {channels}, up to {max_w}x{max_h})"
+    );
+    // The normalised input is reused across frames: no allocation per frame at a fixed size.
+    let mut input = Tensor::zeros(Nhwc::new(1, stride, stride, 3));
+    rt.run(&[frames.wait()], None, |wake| {
+        if wake != Wake::Input(0) {
+            return Flow::Continue;
+        }
+        let mut newest = None;
+        loop {
+            match frames.subscriber.receive() {
+                Ok(Some(s)) => newest = Some(s),
+                Ok(None) => break,
+                Err(e) => {
+                    log!(NAME, "receiving a frame failed: {e:?}");
+                    break;
+                }
+            }
+        }
+        let Some(frame) = newest else {
+            return Flow::Continue;
+        };
+        let t = now_ns();
+        let result = (|| -> anyhow::Result<()> {
+            let header = *frame.user_header();
+            let (w, h) = check_frame(&header, frame.payload().len(), stride)?;
+            let (rgb, _) = split_frame(frame.payload(), w, h)?;
+            let in_shape = Nhwc::new(1, h, w, 3);
+            if input.shape() != in_shape {
+                input = Tensor::zeros(in_shape);
+            }
+            normalize_imagenet_rgb8_into(rgb, input.view_mut())?;
+            let out_shape = net.trunk().output_shape(in_shape)?;
+            let n = out_shape.len();
+            if n > max_len {
+                bail!(
+                    "frame {} ({w}x{h}) needs {n} floats of Fc, the service is sized for \
+                     {max_w}x{max_h} ({max_len}); restart with --max-width/--max-height",
+                    header.seq
+                );
+            }
+            let sample = out.publisher.loan_slice_uninit(n)?;
+            // SAFETY: f32 has no invalid bit patterns and the slot is mapped, initialised shared
+            // memory (zero-filled at creation or an earlier map); the trunk overwrites all of it.
+            let mut sample = unsafe { sample.assume_init() };
+            net.trunk()
+                .forward_into(
+                    TensorView::new(input.data(), in_shape)?,
+                    TensorViewMut::new(sample.payload_mut(), out_shape)?,
+                    par,
+                )
+                .context("trunk")?;
+            let hd: &mut Header = sample.user_header_mut();
+            *hd = header;
+            hd.tensor = TensorMeta {
+                height: out_shape.h as u32,
+                width: out_shape.w as u32,
+                channels: out_shape.c as u32,
+                stride: stride as u32,
+            };
+            hd.mark_received(Stage::ImageEncoder, t);
+            hd.mark_computed(Stage::ImageEncoder);
+            hd.mark_published(Stage::ImageEncoder);
+            sample.send()?;
+            out.notify()?;
+            Ok(())
+        })();
+        if let Err(e) = result {
+            log!(NAME, "frame skipped: {e:#}");
+        }
+        Flow::Continue
+    })?;
+    Ok(())
+}

@@ -35,6 +35,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use sketchgrasp_ipc_types::{self as types, Header, Qos};
 
+pub mod args;
+
+pub use args::{CommonArgs, ModelArgs, ModelLoadError};
 pub use iceoryx2;
 pub use sketchgrasp_ipc_types;
 

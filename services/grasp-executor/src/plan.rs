@@ -1,0 +1,219 @@
+//! From an image grasp to a 3D pose (DESIGN §7).
+//!
+//! With pinhole intrinsics `K` and a robust depth `Z` (median of the valid depth inside the
+//! rectangle), a pixel `(u, v)` deprojects to `((u − cx)·Z/fx, (v − cy)·Z/fy, Z)` in the camera
+//! frame (OpenCV: x right, y down, z along the optical axis). The jaw tips are the centre
+//! ± w/2 along the closing axis (θ counter-clockwise on screen, so image direction
+//! `(cos θ, −sin θ)`); the width in metres is the distance between the deprojected tips
+//! (≈ w·Z/fx). The tool frame has z along the approach (the optical axis, into the scene) and x
+//! along the closing axis; `base ← camera` is the hand-eye extrinsic, and the pre-grasp pose
+//! backs off along the approach.
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use sketchgrasp_ipc_types::{GraspRect, Intrinsics};
+
+/// Why a grasp cannot be planned.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("no valid depth inside the grasp rectangle at ({x:.1}, {y:.1})")]
+    NoDepth { x: f32, y: f32 },
+    #[error("the grasp needs an opening of {width_m:.3} m, the gripper opens {max_m:.3} m")]
+    TooWide { width_m: f64, max_m: f64 },
+    #[error("invalid intrinsics: {0:?}")]
+    BadIntrinsics(Intrinsics),
+}
+
+/// The executor's geometry settings.
+#[derive(Clone, Debug)]
+pub struct PlannerConfig {
+    pub t_base_from_camera: Isometry3<f64>,
+    pub pre_grasp_offset_m: f64,
+    pub gripper_max_opening_m: f64,
+}
+
+impl Default for PlannerConfig {
+    /// A camera 0.7 m above the base origin's table point, looking straight down (camera z =
+    /// base −z, camera x = base x).
+    fn default() -> Self {
+        Self {
+            t_base_from_camera: Isometry3::from_parts(
+                Translation3::new(0.5, 0.0, 0.7),
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+            ),
+            pre_grasp_offset_m: 0.10,
+            gripper_max_opening_m: 0.085,
+        }
+    }
+}
+
+/// A planned grasp, in the base frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannedGrasp {
+    pub t_base_from_tool: Isometry3<f64>,
+    pub pre_grasp_base_m: Point3<f64>,
+    pub approach_base: Vector3<f64>,
+    pub width_m: f64,
+    pub depth_m: f64,
+}
+
+/// Median of the valid (non-zero) depth samples inside the rotated rectangle, millimetres.
+pub fn robust_depth_mm(
+    g: &GraspRect,
+    depth_mm: &[u16],
+    width: usize,
+    height: usize,
+) -> Option<f32> {
+    let t = g.theta_deg.to_radians();
+    let (ux, uy) = (t.cos(), -t.sin());
+    let (vx, vy) = (-uy, ux);
+    let mut samples = Vec::new();
+    let n = 9;
+    for i in 0..n {
+        for j in 0..n {
+            let a = (i as f32 / (n - 1) as f32 - 0.5) * g.w;
+            let b = (j as f32 / (n - 1) as f32 - 0.5) * g.h;
+            let (x, y) = (g.x + a * ux + b * vx, g.y + a * uy + b * vy);
+            if x >= 0.0 && y >= 0.0 && (x as usize) < width && (y as usize) < height {
+                let d = depth_mm[y as usize * width + x as usize];
+                if d > 0 {
+                    samples.push(d);
+                }
+            }
+        }
+    }
+    if samples.is_empty() {
+        return None;
+    }
+    samples.sort_unstable();
+    // The nearest third: the object's top surface, not the table around it.
+    Some(samples[samples.len() / 3] as f32)
+}
+
+fn deproject(k: &Intrinsics, u: f64, v: f64, z: f64) -> Point3<f64> {
+    Point3::new(
+        (u - k.cx as f64) * z / k.fx as f64,
+        (v - k.cy as f64) * z / k.fy as f64,
+        z,
+    )
+}
+
+/// Plans the grasp `g` on a frame with `depth_mm` and intrinsics `k`.
+pub fn plan(
+    g: &GraspRect,
+    depth_mm: &[u16],
+    width: usize,
+    height: usize,
+    k: &Intrinsics,
+    cfg: &PlannerConfig,
+) -> Result<PlannedGrasp, PlanError> {
+    if k.fx.is_nan() || k.fy.is_nan() || k.fx <= 0.0 || k.fy <= 0.0 {
+        return Err(PlanError::BadIntrinsics(*k));
+    }
+    let z = robust_depth_mm(g, depth_mm, width, height)
+        .ok_or(PlanError::NoDepth { x: g.x, y: g.y })? as f64
+        / 1000.0;
+    let t = (g.theta_deg as f64).to_radians();
+    let (du, dv) = (t.cos() * g.w as f64 / 2.0, -t.sin() * g.w as f64 / 2.0);
+    let (cu, cv) = (g.x as f64, g.y as f64);
+    let centre = deproject(k, cu, cv, z);
+    let tip_a = deproject(k, cu - du, cv - dv, z);
+    let tip_b = deproject(k, cu + du, cv + dv, z);
+    let width_m = (tip_b - tip_a).norm();
+    if width_m > cfg.gripper_max_opening_m {
+        return Err(PlanError::TooWide {
+            width_m,
+            max_m: cfg.gripper_max_opening_m,
+        });
+    }
+    // Tool frame in the camera frame: z = approach (optical axis), x = closing axis.
+    let approach = Vector3::z();
+    let closing = (tip_b - tip_a).normalize();
+    let x = (closing - approach * closing.dot(&approach)).normalize();
+    let y = approach.cross(&x);
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, approach]));
+    let t_camera_from_tool = Isometry3::from_parts(
+        Translation3::from(centre.coords),
+        UnitQuaternion::from_rotation_matrix(&r),
+    );
+    let t_base_from_tool = cfg.t_base_from_camera * t_camera_from_tool;
+    let approach_base = cfg.t_base_from_camera.rotation * approach;
+    let position = Point3::from(t_base_from_tool.translation.vector);
+    Ok(PlannedGrasp {
+        t_base_from_tool,
+        pre_grasp_base_m: position - approach_base * cfg.pre_grasp_offset_m,
+        approach_base,
+        width_m,
+        depth_m: z,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn k() -> Intrinsics {
+        Intrinsics {
+            fx: 600.0,
+            fy: 600.0,
+            cx: 320.0,
+            cy: 240.0,
+        }
+    }
+
+    #[test]
+    fn centre_grasp_on_a_flat_plane_lands_below_the_camera() {
+        let (w, h) = (640, 480);
+        let depth = vec![700u16; w * h];
+        let g = GraspRect {
+            x: 320.0,
+            y: 240.0,
+            w: 60.0,
+            h: 20.0,
+            theta_deg: 0.0,
+            score: 1.0,
+        };
+        let p = plan(&g, &depth, w, h, &k(), &PlannerConfig::default()).unwrap();
+        // 60 px at 0.7 m with f = 600: 0.07 m.
+        assert!((p.width_m - 0.07).abs() < 1e-9, "{}", p.width_m);
+        let pos = p.t_base_from_tool.translation.vector;
+        // Camera at (0.5, 0, 0.7) looking down: the table point below it is (0.5, 0, 0).
+        assert!((pos - Vector3::new(0.5, 0.0, 0.0)).norm() < 1e-9, "{pos}");
+        // Approach points down in the base frame; the pre-grasp is 10 cm above.
+        assert!((p.approach_base - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9);
+        assert!((p.pre_grasp_base_m.z - 0.10).abs() < 1e-9);
+        // Closing axis (θ = 0, image x) is the camera x axis = base x.
+        let x_tool = p.t_base_from_tool.rotation * Vector3::x();
+        assert!((x_tool - Vector3::x()).norm() < 1e-9, "{x_tool}");
+    }
+
+    #[test]
+    fn rotated_grasp_off_centre_and_failures() {
+        let (w, h) = (640, 480);
+        let mut depth = vec![800u16; w * h];
+        let g = GraspRect {
+            x: 420.0,
+            y: 240.0,
+            w: 30.0,
+            h: 10.0,
+            theta_deg: 90.0,
+            score: 1.0,
+        };
+        let p = plan(&g, &depth, w, h, &k(), &PlannerConfig::default()).unwrap();
+        let pos = p.t_base_from_tool.translation.vector;
+        // 100 px right of centre at 0.8 m: 0.1333 m along camera x = base x.
+        assert!((pos.x - (0.5 + 100.0 * 0.8 / 600.0)).abs() < 1e-9, "{pos}");
+        // θ = 90°: closing along image −y = camera −y = base +y (camera y is base −y).
+        let x_tool = p.t_base_from_tool.rotation * Vector3::x();
+        assert!((x_tool - Vector3::y()).norm() < 1e-9, "{x_tool}");
+        let wide = GraspRect { w: 200.0, ..g };
+        assert!(matches!(
+            plan(&wide, &depth, w, h, &k(), &PlannerConfig::default()),
+            Err(PlanError::TooWide { .. })
+        ));
+        depth.iter_mut().for_each(|d| *d = 0);
+        assert!(matches!(
+            plan(&g, &depth, w, h, &k(), &PlannerConfig::default()),
+            Err(PlanError::NoDepth { .. })
+        ));
+    }
+}
