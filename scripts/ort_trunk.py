@@ -6,7 +6,7 @@ safetensors weights the Rust bench wrote (torchvision names; Conv + BatchNormali
 MaxPool, BN left unfolded so that ONNX Runtime does its own fusion), loads the NHWC f32 input the bench
 wrote, and then serves timed runs on request so that the caller can interleave them with its own:
 
-    stdin  "run"   -> one inference, answers "ms <milliseconds>"
+    stdin  "run"   -> one inference, answers "ms <wall milliseconds> <process CPU milliseconds>"
     stdin  "quit"  -> writes the last output (NHWC f32, little endian) to --output and exits
 
 It first answers "ready <n_nodes>" once the session is built and warmed up.
@@ -111,9 +111,10 @@ def main():
     for line in sys.stdin:
         cmd = line.strip()
         if cmd == "run":
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = sess.run(["output"], {"input": x})[0]
-            print(f"ms {(time.perf_counter() - t0) * 1e3:.3f}", flush=True)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            print(f"ms {wall * 1e3:.3f} {cpu * 1e3:.3f}", flush=True)
         elif cmd == "quit":
             break
         else:

@@ -5,6 +5,9 @@
 //! With `--vs ort` the weights go to a temporary safetensors file and the input to raw f32;
 //! `scripts/ort_trunk.py` (run with the Python of `scripts/python-env.sh`) builds the ONNX graph from
 //! them, answers timed runs over stdin/stdout and writes its output back for the comparison.
+//!
+//! Besides wall time both sides report CPU time per run (`ours_cpu_ms`, `ort_cpu_ms`, `cpu_ratio`):
+//! on a shared machine it is the steadier measure of the work each side does.
 
 use anyhow::{bail, Context, Result};
 use sketchgrasp_model::config::TrunkConfig;
@@ -93,12 +96,16 @@ pub fn run(args: Args) -> Result<()> {
         trunk.forward_into(input.view(), out.view_mut(), par)?;
     }
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
+    let (mut ours_cpu, mut theirs_cpu) = (Vec::new(), Vec::new());
     for i in 0..args.runs {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu_time_ms());
         trunk.forward_into(input.view(), out.view_mut(), par)?;
         ours.push(t0.elapsed().as_secs_f64() * 1e3);
+        ours_cpu.push(cpu_time_ms() - c0);
         if let Some(p) = ort.as_mut() {
-            theirs.push(p.run_once()?);
+            let (wall, cpu) = p.run_once()?;
+            theirs.push(wall);
+            theirs_cpu.push(cpu);
         }
         eprintln!(
             "run {}: ours {:.1} ms{}",
@@ -121,6 +128,7 @@ pub fn run(args: Args) -> Result<()> {
         "ours_ms": ours_ms,
         "ours_ms_all": ours,
         "ours_gflops": 2.0 * gmacs / (ours_ms / 1e3),
+        "ours_cpu_ms": median(&ours_cpu),
     });
     if let Some(p) = ort {
         let ort_out = p.finish(out_shape)?;
@@ -137,6 +145,9 @@ pub fn run(args: Args) -> Result<()> {
         o.insert("ort_ms_all".into(), theirs.into());
         o.insert("ort_gflops".into(), (2.0 * gmacs / (ort_ms / 1e3)).into());
         o.insert("ratio".into(), (ours_ms / ort_ms).into());
+        let (a, b) = (median(&ours_cpu), median(&theirs_cpu));
+        o.insert("ort_cpu_ms".into(), b.into());
+        o.insert("cpu_ratio".into(), (a / b).into());
         o.insert("max_rel_err".into(), (max_rel_err as f64).into());
         o.insert("max_abs_ort".into(), (scale as f64).into());
     }
@@ -146,6 +157,25 @@ pub fn run(args: Args) -> Result<()> {
         std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// CPU time of all this process's threads, in ms (Linux schedstat, ns resolution); 0 elsewhere.
+/// Unlike wall time it barely moves when other processes share the cores.
+fn cpu_time_ms() -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0.0;
+    };
+    let mut ns = 0u64;
+    for t in tasks.flatten() {
+        if let Ok(s) = std::fs::read_to_string(t.path().join("schedstat")) {
+            ns += s
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
+        }
+    }
+    ns as f64 / 1e6
 }
 
 fn median(v: &[f64]) -> f64 {
@@ -252,13 +282,16 @@ impl OrtPeer {
         Ok(line.trim().to_string())
     }
 
-    fn run_once(&mut self) -> Result<f64> {
+    /// One timed run: (wall ms, CPU ms of the peer's process).
+    fn run_once(&mut self) -> Result<(f64, f64)> {
         writeln!(self.stdin, "run")?;
         self.stdin.flush()?;
         let line = self.read_line()?;
-        line.strip_prefix("ms ")
-            .and_then(|v| v.parse().ok())
-            .with_context(|| format!("unexpected answer from the ONNX Runtime peer: {line:?}"))
+        let parsed = line.strip_prefix("ms ").and_then(|v| {
+            let mut it = v.split_whitespace().map(|x| x.parse::<f64>().ok());
+            Some((it.next()??, it.next()??))
+        });
+        parsed.with_context(|| format!("unexpected answer from the ONNX Runtime peer: {line:?}"))
     }
 
     fn finish(mut self, shape: Nhwc) -> Result<Vec<f32>> {
