@@ -18,6 +18,7 @@ use crate::anchors::grid_anchors;
 use crate::boxes::{decode, nms, BoxXyxy};
 use crate::error::DetectorError;
 use crate::fusion::{fold_into, fuse_weights};
+use crate::layer4::{self, FoldedLayer4, Layer4};
 use crate::linalg::{bias_act, conv3x3, linear, matmul_nt, split_taps};
 use crate::roi_align::{roi_align, RoiAlignParams};
 use faer::Par;
@@ -33,14 +34,8 @@ pub fn head_tensor_specs(cfg: &ModelConfig) -> Result<Vec<(String, Vec<usize>)>,
     let a = cfg.rpn.num_anchors();
     let r = &cfg.roi_head;
     let (rc, f, k, p) = (r.reduce_channels, r.fc_width, r.num_classes, r.pool_size);
-    if r.kind != RoiHeadKind::Light {
-        return Err(DetectorError::Unsupported {
-            what: "roi_head.kind = layer4".into(),
-            why: "only the light ROI head is implemented in the faer runtime".into(),
-        });
-    }
     let s = |n: &str, shape: &[usize]| (n.to_string(), shape.to_vec());
-    Ok(vec![
+    let mut v = vec![
         s("fusion.weight", &[c, 2 * c, 1, 1]),
         s("rpn.conv.weight", &[m, c, 3, 3]),
         s("rpn.conv.bias", &[m]),
@@ -48,17 +43,31 @@ pub fn head_tensor_specs(cfg: &ModelConfig) -> Result<Vec<(String, Vec<usize>)>,
         s("rpn.cls_logits.bias", &[a]),
         s("rpn.bbox_pred.weight", &[4 * a, m, 1, 1]),
         s("rpn.bbox_pred.bias", &[4 * a]),
-        s("roi_head.reduce.weight", &[rc, c, 1, 1]),
-        s("roi_head.reduce.bias", &[rc]),
-        s("roi_head.fc6.weight", &[f, rc * p * p]),
-        s("roi_head.fc6.bias", &[f]),
-        s("roi_head.fc7.weight", &[f, f]),
-        s("roi_head.fc7.bias", &[f]),
+    ];
+    let f = match r.kind {
+        RoiHeadKind::Light => {
+            v.extend([
+                s("roi_head.reduce.weight", &[rc, c, 1, 1]),
+                s("roi_head.reduce.bias", &[rc]),
+                s("roi_head.fc6.weight", &[f, rc * p * p]),
+                s("roi_head.fc6.bias", &[f]),
+                s("roi_head.fc7.weight", &[f, f]),
+                s("roi_head.fc7.bias", &[f]),
+            ]);
+            f
+        }
+        RoiHeadKind::Layer4 => {
+            v.extend(layer4::specs(cfg));
+            layer4::out_channels(cfg)
+        }
+    };
+    v.extend([
         s("roi_head.cls_score.weight", &[k, f]),
         s("roi_head.cls_score.bias", &[k]),
         s("roi_head.bbox_pred.weight", &[4 * k, f]),
         s("roi_head.bbox_pred.bias", &[4 * k]),
-    ])
+    ]);
+    Ok(v)
 }
 
 fn normal(rng: &mut impl Rng) -> f32 {
@@ -78,11 +87,26 @@ pub fn random_head_tensors(
     let mut out = Vec::new();
     for (name, shape) in head_tensor_specs(cfg)? {
         let len: usize = shape.iter().product();
-        let data: Vec<f32> = if name.ends_with(".bias") {
+        let is_bn = name.contains(".bn") || name.contains("downsample.1");
+        let data: Vec<f32> = if name.ends_with(".bias") && !is_bn {
             (0..len).map(|_| rng.random_range(-0.05..0.05)).collect()
         } else {
             let fan_in: usize = shape[1..].iter().product();
-            let std = if name.starts_with("rpn.cls") || name.contains("cls_score") {
+            let std = if name.contains(".bn") || name.contains("downsample.1") {
+                // BatchNorm: γ near 1, β and the mean near 0, variance near 1.
+                let v: Vec<f32> = (0..len)
+                    .map(|_| {
+                        let u = rng.random_range(-0.1f32..0.1);
+                        if name.ends_with(".weight") || name.ends_with("running_var") {
+                            1.0 + u
+                        } else {
+                            u
+                        }
+                    })
+                    .collect();
+                out.push(NamedTensor::new(name, shape, v));
+                continue;
+            } else if name.starts_with("rpn.cls") || name.contains("cls_score") {
                 0.01
             } else if name.contains("bbox_pred") {
                 0.001
@@ -104,8 +128,14 @@ pub struct FoldedQuery {
     channels: usize,
     /// Nine `M × C` tap matrices, `t = ky·3 + kx`.
     rpn_taps: Vec<Vec<f32>>,
-    /// `R × C`.
-    reduce: Vec<f32>,
+    roi: RoiFold,
+}
+
+#[derive(Clone, Debug)]
+enum RoiFold {
+    /// The light head's reduction on Fc, `R × C`.
+    Light(Vec<f32>),
+    Layer4(Box<FoldedLayer4>),
 }
 
 impl FoldedQuery {
@@ -150,7 +180,22 @@ pub struct Detection {
     pub grasps: Vec<Grasp>,
 }
 
-/// The fusion, RPN and light ROI head, with weights rearranged for the fast path.
+#[derive(Debug)]
+enum RoiWeights {
+    Light {
+        reduce_w: Vec<f32>,
+        reduce_b: Vec<f32>,
+        /// fc6 with its input columns permuted from PyTorch's `(c·P + y)·P + x` to our NHWC
+        /// `(y·P + x)·R + c`, so that aligned features are used as they lie.
+        fc6_w: Vec<f32>,
+        fc6_b: Vec<f32>,
+        fc7_w: Vec<f32>,
+        fc7_b: Vec<f32>,
+    },
+    Layer4(Box<Layer4>),
+}
+
+/// The fusion, RPN and ROI head (light or layer4), with weights rearranged for the fast path.
 #[derive(Debug)]
 pub struct GraspHead {
     cfg: ModelConfig,
@@ -161,14 +206,7 @@ pub struct GraspHead {
     /// `[cls (A rows); bbox (4A rows)] × M`: both 1×1 heads in one GEMM.
     rpn_out_w: Vec<f32>,
     rpn_out_b: Vec<f32>,
-    reduce_w: Vec<f32>,
-    reduce_b: Vec<f32>,
-    /// fc6 with its input columns permuted from PyTorch's `(c·P + y)·P + x` to our NHWC
-    /// `(y·P + x)·R + c`, so that aligned features are used as they lie.
-    fc6_w: Vec<f32>,
-    fc6_b: Vec<f32>,
-    fc7_w: Vec<f32>,
-    fc7_b: Vec<f32>,
+    roi: RoiWeights,
     /// `[cls (K rows); bbox (4K rows)] × F`.
     pred_w: Vec<f32>,
     pred_b: Vec<f32>,
@@ -178,9 +216,12 @@ pub struct GraspHead {
 impl GraspHead {
     /// Takes the head's tensors (names in config.rs) from `weights`; leaves the rest for the caller.
     pub fn new(cfg: &ModelConfig, weights: &mut Weights) -> Result<Self, DetectorError> {
+        let specs = head_tensor_specs(cfg)?;
         let mut t = Vec::new();
-        for (name, shape) in head_tensor_specs(cfg)? {
-            t.push(weights.take(&name, &shape)?);
+        for (name, shape) in &specs {
+            if !name.contains("layer4") {
+                t.push(weights.take(name, shape)?);
+            }
         }
         let mut t = t.into_iter();
         let mut next = || t.next().expect("one tensor per spec");
@@ -194,22 +235,35 @@ impl GraspHead {
         let (mut rpn_out_w, mut rpn_out_b) = (next(), next());
         rpn_out_w.extend(next());
         rpn_out_b.extend(next());
-        let (reduce_w, reduce_b) = (next(), next());
-        let fc6_torch = next();
-        let fc6_b = next();
-        let f = fc6_b.len();
-        let mut fc6_w = vec![0.0; fc6_torch.len()];
-        for o in 0..f {
-            let (src, dst) = (&fc6_torch[o * rc * p * p..], &mut fc6_w[o * rc * p * p..]);
-            for ch in 0..rc {
-                for y in 0..p {
-                    for x in 0..p {
-                        dst[(y * p + x) * rc + ch] = src[(ch * p + y) * p + x];
+        let roi = match r.kind {
+            RoiHeadKind::Light => {
+                let (reduce_w, reduce_b) = (next(), next());
+                let fc6_torch = next();
+                let fc6_b = next();
+                let f = fc6_b.len();
+                let mut fc6_w = vec![0.0; fc6_torch.len()];
+                for o in 0..f {
+                    let (src, dst) = (&fc6_torch[o * rc * p * p..], &mut fc6_w[o * rc * p * p..]);
+                    for ch in 0..rc {
+                        for y in 0..p {
+                            for x in 0..p {
+                                dst[(y * p + x) * rc + ch] = src[(ch * p + y) * p + x];
+                            }
+                        }
                     }
                 }
+                let (fc7_w, fc7_b) = (next(), next());
+                RoiWeights::Light {
+                    reduce_w,
+                    reduce_b,
+                    fc6_w,
+                    fc6_b,
+                    fc7_w,
+                    fc7_b,
+                }
             }
-        }
-        let (fc7_w, fc7_b) = (next(), next());
+            RoiHeadKind::Layer4 => RoiWeights::Layer4(Box::new(Layer4::new(cfg, weights)?)),
+        };
         let (mut pred_w, mut pred_b) = (next(), next());
         pred_w.extend(next());
         pred_b.extend(next());
@@ -221,12 +275,7 @@ impl GraspHead {
             rpn_conv_b,
             rpn_out_w,
             rpn_out_b,
-            reduce_w,
-            reduce_b,
-            fc6_w,
-            fc6_b,
-            fc7_w,
-            fc7_b,
+            roi,
             pred_w,
             pred_b,
             par: Par::rayon(0),
@@ -273,7 +322,12 @@ impl GraspHead {
                 .iter()
                 .map(|t| fold_into(t, &fused, c, self.par))
                 .collect(),
-            reduce: fold_into(&self.reduce_w, &fused, c, self.par),
+            roi: match &self.roi {
+                RoiWeights::Light { reduce_w, .. } => {
+                    RoiFold::Light(fold_into(reduce_w, &fused, c, self.par))
+                }
+                RoiWeights::Layer4(l4) => RoiFold::Layer4(Box::new(l4.fold(&fused, self.par)?)),
+            },
         })
     }
 
@@ -369,19 +423,29 @@ impl GraspHead {
         }
     }
 
-    /// The folded 1×1 reduction on Fc, without its bias (added after ROI Align): `h·w × R`.
+    fn light_only(&self) -> DetectorError {
+        DetectorError::Unsupported {
+            what: "this stage with roi_head.kind = layer4".into(),
+            why: "the reduce/align split belongs to the light head; use roi_features".into(),
+        }
+    }
+
+    /// Light head: the folded 1×1 reduction on Fc, without its bias (added after ROI Align): `h·w × R`.
     pub fn roi_reduce(
         &self,
         fc: TensorView<'_>,
         q: &FoldedQuery,
     ) -> Result<Vec<f32>, DetectorError> {
         let (h, w) = self.check_inputs(&fc, q)?;
+        let RoiFold::Light(reduce) = &q.roi else {
+            return Err(self.light_only());
+        };
         let rc = self.cfg.roi_head.reduce_channels;
         let mut out = vec![0.0; h * w * rc];
         matmul_nt(
             &mut out,
             fc.data(),
-            &q.reduce,
+            reduce,
             h * w,
             self.channels,
             rc,
@@ -391,29 +455,87 @@ impl GraspHead {
         Ok(out)
     }
 
-    /// ROI Align on the reduced map, then the reduction's bias and ReLU: `n × P·P·R` (NHWC per ROI).
-    pub fn roi_align(&self, reduced: &[f32], h: usize, w: usize, boxes: &[BoxXyxy]) -> Vec<f32> {
+    fn align_params(&self) -> RoiAlignParams {
         let r = &self.cfg.roi_head;
-        let scale = 1.0 / self.cfg.trunk.stride() as f32;
-        let rc = r.reduce_channels;
-        let mut feats = roi_align(
-            reduced,
-            h,
-            w,
-            rc,
-            boxes,
-            RoiAlignParams::new(scale, r.pool_size, r.sampling_ratio),
-        );
-        bias_act(&mut feats, &self.reduce_b, true);
-        feats
+        RoiAlignParams::new(
+            1.0 / self.cfg.trunk.stride() as f32,
+            r.pool_size,
+            r.sampling_ratio,
+        )
     }
 
-    /// fc6, fc7 (each + ReLU), then class logits and class-specific deltas, for `n` ROIs.
+    /// Light head: ROI Align on the reduced map, then the reduction's bias and ReLU:
+    /// `n × P·P·R` (NHWC per ROI).
+    pub fn roi_align(
+        &self,
+        reduced: &[f32],
+        h: usize,
+        w: usize,
+        boxes: &[BoxXyxy],
+    ) -> Result<Vec<f32>, DetectorError> {
+        let RoiWeights::Light { reduce_b, .. } = &self.roi else {
+            return Err(self.light_only());
+        };
+        let rc = self.cfg.roi_head.reduce_channels;
+        if reduced.len() != h * w * rc {
+            return Err(DetectorError::ImageFeatureShape {
+                channels: rc,
+                got: format!("{} values for a {h}×{w} map", reduced.len()),
+            });
+        }
+        let mut feats = roi_align(reduced, h, w, rc, boxes, self.align_params());
+        bias_act(&mut feats, reduce_b, true);
+        Ok(feats)
+    }
+
+    /// The per-ROI features the predictor reads: light head `n × P·P·R` (reduce, align, ReLU);
+    /// layer4 head `n × out_channels` (align on Fc, layer4 with W' folded, mean pool).
+    pub fn roi_features(
+        &self,
+        fc: TensorView<'_>,
+        q: &FoldedQuery,
+        boxes: &[BoxXyxy],
+    ) -> Result<Vec<f32>, DetectorError> {
+        let (h, w) = self.check_inputs(&fc, q)?;
+        match (&self.roi, &q.roi) {
+            (RoiWeights::Light { .. }, RoiFold::Light(_)) => {
+                let reduced = self.roi_reduce(fc, q)?;
+                self.roi_align(&reduced, h, w, boxes)
+            }
+            (RoiWeights::Layer4(l4), RoiFold::Layer4(f4)) => {
+                let p = self.cfg.roi_head.pool_size;
+                let c = self.channels;
+                let aligned = roi_align(fc.data(), h, w, c, boxes, self.align_params());
+                let rois = TensorView::new(&aligned, layer4::roi_shape(boxes.len(), p, c))?;
+                l4.forward(f4, rois, self.par)
+            }
+            _ => Err(DetectorError::QueryMismatch {
+                query: q.channels,
+                model: self.channels,
+            }),
+        }
+    }
+
+    /// Light head: fc6, fc7 (each + ReLU), then the class logits and class-specific deltas; layer4
+    /// head: those two layers directly on the pooled features. `n` ROIs.
     pub fn roi_predict(&self, features: &[f32], n: usize) -> RoiOutput {
         let k = self.cfg.roi_head.num_classes;
-        let x = linear(features, n, &self.fc6_w, &self.fc6_b, true, self.par);
-        let x = linear(&x, n, &self.fc7_w, &self.fc7_b, true, self.par);
-        let both = linear(&x, n, &self.pred_w, &self.pred_b, false, self.par);
+        let both = match &self.roi {
+            RoiWeights::Light {
+                fc6_w,
+                fc6_b,
+                fc7_w,
+                fc7_b,
+                ..
+            } => {
+                let x = linear(features, n, fc6_w, fc6_b, true, self.par);
+                let x = linear(&x, n, fc7_w, fc7_b, true, self.par);
+                linear(&x, n, &self.pred_w, &self.pred_b, false, self.par)
+            }
+            RoiWeights::Layer4(_) => {
+                linear(features, n, &self.pred_w, &self.pred_b, false, self.par)
+            }
+        };
         let mut class_logits = Vec::with_capacity(n * k);
         let mut box_deltas = Vec::with_capacity(n * 4 * k);
         for row in both.chunks_exact(5 * k) {
@@ -456,8 +578,7 @@ impl GraspHead {
     ) -> Result<Detection, DetectorError> {
         let rpn = self.rpn_forward(fc, q)?;
         let proposals = self.proposals(&rpn);
-        let reduced = self.roi_reduce(fc, q)?;
-        let feats = self.roi_align(&reduced, rpn.h, rpn.w, &proposals.boxes);
+        let feats = self.roi_features(fc, q, &proposals.boxes)?;
         let roi = self.roi_predict(&feats, proposals.boxes.len());
         let grasps = self.decode(&proposals, &roi, rpn.h, rpn.w, top_k);
         Ok(Detection {

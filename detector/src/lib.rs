@@ -5,7 +5,8 @@
 //! - [`fusion`]: `F = W·[Fc ⊙ Fs ; Fc]` folded once per sketch into its consumers' weights.
 //! - [`anchors`], [`boxes`]: anchors, R-CNN delta coding, NMS.
 //! - [`roi_align`]: torchvision-aligned ROI Align, fast path and literal reference.
-//! - [`head`]: the RPN and light ROI head on Fc, stage by stage; [`decode`]: logits → ranked grasps.
+//! - [`head`]: the RPN and ROI head on Fc, stage by stage; [`layer4`]: the paper-faithful ROI head
+//!   (ResNet layer4 per ROI); [`decode`]: logits → ranked grasps.
 //! - [`reference`]: the head computed literally (F formed, naive kernels), the tests' ground truth.
 //!
 //! ```
@@ -30,6 +31,7 @@ pub mod decode;
 pub mod error;
 pub mod fusion;
 pub mod head;
+pub mod layer4;
 pub mod linalg;
 pub mod network;
 pub mod reference;

@@ -152,3 +152,103 @@ pub fn roi_head(
         ),
     }
 }
+
+fn conv_bn_reference(
+    tensors: &[NamedTensor],
+    spec: &crate::layer4::ConvSpec,
+    x: &sketchgrasp_model::Tensor,
+) -> sketchgrasp_model::Tensor {
+    use sketchgrasp_model::ops::{conv2d_reference, BatchNorm};
+    let os = spec
+        .params
+        .output_shape(x.shape())
+        .expect("reference layer4: geometry");
+    let mut y = sketchgrasp_model::Tensor::zeros(os);
+    let w = get(tensors, &format!("{}.weight", spec.conv));
+    conv2d_reference(x.view(), w, None, &spec.params, y.view_mut()).expect("reference conv");
+    let bn = |f: &str| get(tensors, &format!("{}.{f}", spec.bn)).to_vec();
+    BatchNorm {
+        weight: bn("weight"),
+        bias: bn("bias"),
+        running_mean: bn("running_mean"),
+        running_var: bn("running_var"),
+        eps: 1e-5,
+    }
+    .apply_reference(y.view_mut())
+    .expect("reference bn");
+    y
+}
+
+/// The layer4 ROI head on the literal F: ROI Align (C channels) → torchvision layer4 (conv, BN,
+/// ReLU, shortcut, unfolded) → mean pool → class logits, deltas.
+pub fn roi_head_layer4(
+    cfg: &ModelConfig,
+    tensors: &[NamedTensor],
+    f: &[f32],
+    h: usize,
+    w: usize,
+    boxes: &[BoxXyxy],
+) -> RoiOutput {
+    use sketchgrasp_model::{Nhwc, Tensor};
+    let c = cfg.feature_channels();
+    let p = cfg.roi_head.pool_size;
+    let n = boxes.len();
+    let scale = 1.0 / cfg.trunk.stride() as f32;
+    let aligned = roi_align_reference(
+        f,
+        h,
+        w,
+        c,
+        boxes,
+        RoiAlignParams::new(scale, p, cfg.roi_head.sampling_ratio),
+    );
+    let mut x = Tensor::from_vec(Nhwc::new(n, p, p, c), aligned).expect("aligned shape");
+    let relu = |t: &mut Tensor| t.data_mut().iter_mut().for_each(|v| *v = v.max(0.0));
+    for block in crate::layer4::layout(cfg) {
+        let (main, down): (Vec<_>, Vec<_>) =
+            block.iter().partition(|s| !s.conv.contains("downsample"));
+        let shortcut = match down.first() {
+            Some(d) => conv_bn_reference(tensors, d, &x),
+            None => x.clone(),
+        };
+        let mut y = x.clone();
+        for (i, s) in main.iter().enumerate() {
+            y = conv_bn_reference(tensors, s, &y);
+            if i + 1 < main.len() {
+                relu(&mut y);
+            }
+        }
+        for (a, b) in y.data_mut().iter_mut().zip(shortcut.data()) {
+            *a += b;
+        }
+        relu(&mut y);
+        x = y;
+    }
+    let s = x.shape();
+    let mut pooled = vec![0.0f32; n * s.c];
+    for i in 0..n {
+        for ch in 0..s.c {
+            let mut acc = 0.0f64;
+            for px in 0..s.h * s.w {
+                acc += x.data()[(i * s.h * s.w + px) * s.c + ch] as f64;
+            }
+            pooled[i * s.c + ch] = (acc / (s.h * s.w) as f64) as f32;
+        }
+    }
+    RoiOutput {
+        class_logits: linear_ref(
+            &pooled,
+            n,
+            get(tensors, "roi_head.cls_score.weight"),
+            get(tensors, "roi_head.cls_score.bias"),
+            false,
+        ),
+        box_deltas: linear_ref(
+            &pooled,
+            n,
+            get(tensors, "roi_head.bbox_pred.weight"),
+            get(tensors, "roi_head.bbox_pred.bias"),
+            false,
+        ),
+    }
+}

@@ -171,7 +171,7 @@ fn every_stage_has_the_right_shape_at_640x480_and_1280x720() {
             .all(|b| b.x1 >= 0.0 && b.y1 >= 0.0 && b.x2 <= width as f32 && b.y2 <= height as f32));
         let reduced = head.roi_reduce(fc.view(), &q).unwrap();
         assert_eq!(reduced.len(), fh * fw * r);
-        let feats = head.roi_align(&reduced, fh, fw, &props.boxes);
+        let feats = head.roi_align(&reduced, fh, fw, &props.boxes).unwrap();
         assert_eq!(feats.len(), n * p * p * r);
         let roi = head.roi_predict(&feats, n);
         assert_eq!(
@@ -185,5 +185,62 @@ fn every_stage_has_the_right_shape_at_640x480_and_1280x720() {
             .iter()
             .all(|g| g.theta_deg >= 0.0 && g.theta_deg < 180.0 && g.score.is_finite()));
         assert_eq!(net.detect(fc.view(), &q, 10).unwrap(), grasps);
+    }
+}
+
+#[test]
+fn folded_layer4_head_equals_the_literal_computation() {
+    use sketchgrasp_model::config::{BlockKind, RoiHeadKind};
+    let mut basic = small_config();
+    basic.roi_head.kind = RoiHeadKind::Layer4;
+    let mut bottleneck = basic.clone();
+    bottleneck.trunk = TrunkConfig {
+        block: BlockKind::Bottleneck,
+        layers: [1, 1, 1],
+        base_width: 2,
+    };
+    for cfg in [basic, bottleneck] {
+        let mut tensors = random_head_tensors(&cfg, 21).unwrap();
+        for t in tensors.iter_mut() {
+            if t.name.contains("cls_score") || t.name.contains("bbox_pred.weight") {
+                t.data.iter_mut().for_each(|v| *v *= 30.0);
+            }
+        }
+        let head = GraspHead::new(
+            &cfg,
+            &mut Weights::from_tensors("t", tensors.clone()).unwrap(),
+        )
+        .unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(22);
+        let (h, w, c) = (4, 6, cfg.feature_channels());
+        let fc = random_vec(&mut rng, h * w * c, 1.0);
+        let fs = random_vec(&mut rng, c, 2.0);
+        let fc_t = Tensor::from_vec(Nhwc::new(1, h, w, c), fc.clone()).unwrap();
+        let q = head.fold_query(&fs).unwrap();
+        let det = head.detect_staged(fc_t.view(), &q, 20).unwrap();
+        assert!(!det.proposals.boxes.is_empty());
+        assert!(
+            head.roi_reduce(fc_t.view(), &q).is_err(),
+            "the light-only stage refuses layer4"
+        );
+        let f = reference::fused_map(&tensors, &fc, &fs);
+        let roi_ref = reference::roi_head_layer4(&cfg, &tensors, &f, h, w, &det.proposals.boxes);
+        assert_close(
+            &det.roi.class_logits,
+            &roi_ref.class_logits,
+            1e-4,
+            "layer4 class logits",
+        );
+        assert_close(
+            &det.roi.box_deltas,
+            &roi_ref.box_deltas,
+            1e-4,
+            "layer4 deltas",
+        );
+        let spread = roi_ref
+            .class_logits
+            .iter()
+            .fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(spread > 1e-3, "{spread}");
     }
 }

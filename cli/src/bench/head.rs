@@ -93,7 +93,7 @@ pub fn run(args: Args) -> Result<()> {
             let reduced = head.roi_reduce(fc.view(), &q)?;
             let reduce = ms(t);
             let t = Instant::now();
-            let feats = head.roi_align(&reduced, h, w, &props.boxes);
+            let feats = head.roi_align(&reduced, h, w, &props.boxes)?;
             let align = ms(t);
             let t = Instant::now();
             let roi = head.roi_predict(&feats, props.boxes.len());
