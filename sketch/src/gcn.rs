@@ -268,6 +268,16 @@ impl GraphSketchEncoder {
         self
     }
 
+    /// `threads` ≤ 1: single thread; otherwise a rayon pool of that many threads.
+    pub fn with_threads(self, threads: usize) -> Self {
+        let par = if threads <= 1 {
+            Par::Seq
+        } else {
+            Par::rayon(threads)
+        };
+        self.with_parallelism(par)
+    }
+
     /// Fs for one graph (fast path).
     pub fn encode(&self, graph: &StrokeGraph) -> Result<Vec<f32>, GraphError> {
         let mut out = vec![0.0; self.channels];

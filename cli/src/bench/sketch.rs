@@ -15,6 +15,9 @@ pub struct Args {
     /// Timed runs of the fast path (the median is reported).
     #[arg(long, default_value_t = 300)]
     iters: usize,
+    /// Threads for the fast path's GEMMs (the goal is stated for 1).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Timed runs of the reference.
     #[arg(long, default_value_t = 5)]
     reference_iters: usize,
@@ -60,7 +63,7 @@ pub fn run(args: Args) -> Result<()> {
         args.nodes
     );
     let channels = config.feature_channels();
-    let enc = GraphSketchEncoder::random(&config.sketch, channels, 0);
+    let enc = GraphSketchEncoder::random(&config.sketch, channels, 0).with_threads(args.threads);
     let mut scratch = Scratch::default();
     let mut out = vec![0.0; channels];
     for _ in 0..10 {
@@ -93,8 +96,9 @@ pub fn run(args: Args) -> Result<()> {
     let macs = n * (2 * 2 * h + 3 * h * 2 * h) + n * 4 * h * channels;
     let (fm, rm) = (median_ms(fast), median_ms(reference));
     println!(
-        "graph sketch encoder, {n} nodes, {} directed edges, H = {h}, C = {channels}, 1 thread",
-        graph.edges.len()
+        "graph sketch encoder, {n} nodes, {} directed edges, H = {h}, C = {channels}, {} thread(s)",
+        graph.edges.len(),
+        args.threads.max(1)
     );
     println!(
         "fast (split-weight GEMMs, faer): median {fm:.3} ms over {} runs ({:.1} GFLOP/s)",
@@ -109,7 +113,7 @@ pub fn run(args: Args) -> Result<()> {
         "speed-up {:.1}×; max |fast − reference| = {max_diff:.2e}",
         rm / fm
     );
-    if n == 256 {
+    if n == 256 && args.threads <= 1 {
         let verdict = if fm <= 2.0 { "met" } else { "not met" };
         println!("goal ≤ 2 ms for 256 nodes, 1 thread: {verdict}");
     }
