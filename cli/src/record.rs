@@ -1,8 +1,24 @@
-//! Not built yet: see the open issues.
+//! `sketchgrasp record --prefix P --out FILE.mcap [--topics ...] [--exclude ...]
+//! [--split-size BYTES | --split-duration S]`: the recorder service in the foreground; Ctrl-C
+//! finishes the file.
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// iceoryx2 prefix of the run to record (the one its launch file or demo uses).
+    #[arg(long)]
+    pub prefix: String,
+    #[command(flatten)]
+    pub record: sketchgrasp_recorder::RecordArgs,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let files = sketchgrasp_recorder::run(&sketchgrasp_recorder::Args {
+        prefix: args.prefix,
+        name: "recorder".into(),
+        record: args.record,
+    })?;
+    for f in files {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
 }

@@ -24,5 +24,6 @@ mod base64;
 pub mod convert;
 pub mod model;
 pub mod reader;
+pub mod replay;
 pub mod schemas;
 pub mod writer;

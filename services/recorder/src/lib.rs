@@ -16,6 +16,8 @@
 //! let files = sketchgrasp_recorder::run(&args).unwrap();
 //! ```
 
+pub mod replayer;
+
 use std::path::PathBuf;
 use std::time::Duration;
 
