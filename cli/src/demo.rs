@@ -1,8 +1,508 @@
-//! Not built yet: see the open issues.
+//! `sketchgrasp demo`: the whole process graph on synthetic scenes and built-in sketches.
+//!
+//! The graph (camera, sketch source, both encoders, detector, executor) is spawned and supervised
+//! through `sketchgrasp-launch` from a graph file this module writes (`launch/demo.toml` is the
+//! same file at the defaults). The services run as this very binary in multi-call form
+//! (`sketchgrasp demo --service camera -- ARGS`), so `cargo run --release -p sketchgrasp -- demo`
+//! builds everything it spawns. The sketch source paces the loop one frame at a time
+//! (lock-step); the demo subscribes to `grasp/outcome`, prints each frame, then a latency table
+//! from the header stamps (HDR histograms) and the hit rate, shuts the graph down and checks
+//! that no shared-memory file of the run is left.
 
-#[derive(clap::Args)]
-pub struct Args {}
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+use anyhow::{bail, Context};
+use clap::Parser;
+use sketchgrasp_ipc_types::{names, outcome_status, GraspOutcome, Header, Stage};
+use sketchgrasp_service_runtime::{Flow, Runtime, Wake};
+
+#[derive(clap::Args, Clone, Debug)]
+pub struct Args {
+    /// Frames to run.
+    #[arg(long, default_value_t = 20)]
+    pub frames: u64,
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    /// Sketched categories, in turn.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "banana,cup,knife,apple,mouse"
+    )]
+    pub categories: Vec<String>,
+    /// Model directory (trained weights).
+    #[arg(long, default_value = "models/default")]
+    pub model: PathBuf,
+    /// Random weights with this seed instead of the trained model (tests, benchmarks).
+    #[arg(long, value_name = "SEED")]
+    pub random_weights: Option<u64>,
+    /// Architecture for --random-weights.
+    #[arg(long)]
+    pub model_config: Option<PathBuf>,
+    /// Scene seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Write the frames, hit rate and latency table as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Give up when no outcome arrives for this long.
+    #[arg(long, default_value_t = 120)]
+    pub timeout_s: u64,
+    /// Print the graph file for the service binaries (what `launch/demo.toml` holds) and exit.
+    #[arg(long)]
+    pub print_graph: bool,
+    /// Run one service instead (multi-call form used by the graph): `--service NAME -- ARGS`.
+    #[arg(long, hide = true)]
+    pub service: Option<String>,
+    #[arg(last = true, hide = true)]
+    pub service_args: Vec<String>,
+}
+
+/// Runs a service in this process (the multi-call form).
+fn run_service(name: &str, args: &[String]) -> anyhow::Result<()> {
+    let argv = std::iter::once(format!("sketchgrasp-{name}")).chain(args.iter().cloned());
+    match name {
+        "camera" => sketchgrasp_camera::run(sketchgrasp_camera::Args::try_parse_from(argv)?),
+        "sketch-source" => {
+            sketchgrasp_sketch_source::run(sketchgrasp_sketch_source::Args::try_parse_from(argv)?)
+        }
+        "sketch-encoder" => {
+            sketchgrasp_sketch_encoder::run(sketchgrasp_sketch_encoder::Args::try_parse_from(argv)?)
+        }
+        "image-encoder" => {
+            sketchgrasp_image_encoder::run(sketchgrasp_image_encoder::Args::try_parse_from(argv)?)
+        }
+        "grasp-detector" => {
+            sketchgrasp_grasp_detector::run(sketchgrasp_grasp_detector::Args::try_parse_from(argv)?)
+        }
+        "grasp-executor" => {
+            sketchgrasp_grasp_executor::run(sketchgrasp_grasp_executor::Args::try_parse_from(argv)?)
+        }
+        other => bail!("unknown service {other:?}"),
+    }
+}
+
+/// How the graph's nodes are started.
+pub enum Launch {
+    /// `sketchgrasp-camera`, ... found next to the launcher (the standalone graph files).
+    Binaries,
+    /// `EXE demo --service camera -- ...` (what `sketchgrasp demo` uses).
+    MultiCall(PathBuf),
+}
+
+/// The demo graph as a launch file. `launch/demo.toml` is this at the defaults with binaries.
+pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String {
+    let model: Vec<String> = match args.random_weights {
+        Some(seed) => {
+            let mut v = vec!["--random-weights".into(), seed.to_string()];
+            if let Some(c) = &args.model_config {
+                v.extend(["--model-config".into(), c.display().to_string()]);
+            }
+            v
+        }
+        None => vec!["--model".into(), args.model.display().to_string()],
+    };
+    let (w, h) = (args.width.to_string(), args.height.to_string());
+    let every = (args.frames / args.categories.len().max(1) as u64).max(1);
+    let mut sketch_args: Vec<String> = Vec::new();
+    for c in &args.categories {
+        sketch_args.extend(["--sketch".into(), format!("builtin:{c}:testA:0")]);
+    }
+    sketch_args.extend([
+        "--every".into(),
+        every.to_string(),
+        "--lockstep".into(),
+        "--frames".into(),
+        args.frames.to_string(),
+    ]);
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let nodes: Vec<(&str, Vec<String>, &str, &str, &str, &str)> = vec![
+        (
+            "camera",
+            [
+                s(&["--width", &w, "--height", &h, "--lockstep", "--seed"]),
+                vec![args.seed.to_string()],
+            ]
+            .concat(),
+            "\"sketch/query\"",
+            "\"camera/frame\"",
+            "camera ready",
+            "",
+        ),
+        (
+            "sketch-encoder",
+            model.clone(),
+            "\"sketch/query\"",
+            "\"sketch/features\"",
+            "sketch-encoder ready",
+            "",
+        ),
+        (
+            "image-encoder",
+            [
+                model.clone(),
+                s(&["--max-width", &w, "--max-height", &h]),
+            ]
+            .concat(),
+            "\"camera/frame\"",
+            "\"image/features\"",
+            "image-encoder ready",
+            "",
+        ),
+        (
+            "grasp-detector",
+            model.clone(),
+            "\"image/features\", \"sketch/features\"",
+            "\"grasp/detections\"",
+            "grasp-detector ready",
+            "",
+        ),
+        (
+            "grasp-executor",
+            vec![],
+            "\"grasp/detections\", \"camera/frame\"",
+            "\"grasp/command\", \"grasp/outcome\"",
+            "grasp-executor ready",
+            "",
+        ),
+        (
+            "sketch-source",
+            sketch_args,
+            "\"grasp/outcome\"",
+            "\"sketch/query\"",
+            "sketch-source ready",
+            "after = [\"camera\", \"sketch-encoder\", \"image-encoder\", \"grasp-detector\", \"grasp-executor\"]\n",
+        ),
+    ];
+    let quote = |v: &[String]| {
+        v.iter()
+            .map(|a| format!("\"{}\"", a.replace('\\', "\\\\").replace('"', "\\\"")))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut out = String::from(
+        "# The demo graph: synthetic camera, built-in sketches, the network, the simulated robot.\n\
+         # `sketchgrasp launch launch/demo.toml` runs it from the service binaries;\n\
+         # `sketchgrasp demo` writes the same graph with its own flags.\n\n[graph]\nname = \"demo\"\n",
+    );
+    out += &format!("prefix = \"{}\"\n", prefix.unwrap_or("auto"));
+    out += "search_path = [\"../target/release\", \"../target/debug\"]\n";
+    out += "sigint_grace_s = 5.0\nsigterm_grace_s = 3.0\nclean_stale_shm = true\n";
+    for (name, node_args, inputs, outputs, ready, extra) in nodes {
+        let (exe, mut argv) = match launch {
+            Launch::Binaries => (format!("sketchgrasp-{name}"), vec![]),
+            Launch::MultiCall(exe) => (
+                exe.display().to_string(),
+                s(&["demo", "--service", name, "--"]),
+            ),
+        };
+        argv.extend(s(&["--prefix", "{prefix}", "--name", "{node}"]));
+        argv.extend(node_args);
+        let restart = if name == "sketch-source" {
+            "restart = \"never\"\n".to_string()
+        } else {
+            "restart = \"on-failure\"\nrestart_delay_s = 0.2\nmax_restarts = 5\nrestart_window_s = 60.0\n"
+                .to_string()
+        };
+        out += &format!(
+            "\n[[node]]\nname = \"{name}\"\nexecutable = \"{}\"\nargs = [{}]\n{restart}{extra}inputs = [{inputs}]\noutputs = [{outputs}]\nready = {{ log_line = \"{ready}\", timeout_s = 120.0 }}\n",
+            exe.replace('\\', "\\\\"),
+            quote(&argv),
+        );
+    }
+    out
+}
+
+/// One frame's result as the demo reports it.
+#[derive(Clone, Debug)]
+pub struct FrameResult {
+    pub seq: u64,
+    pub category: String,
+    pub grasp: Option<sketchgrasp_ipc_types::GraspRect>,
+    pub hit: bool,
+    pub status: u32,
+    pub header: Header,
+}
+
+/// The stage durations (ns) a header carries: each stage's received → published, and end to
+/// end from the camera's published frame to the executor's published outcome.
+pub fn latencies(h: &Header) -> Vec<(&'static str, u64)> {
+    let mut v = Vec::new();
+    for stage in Stage::ALL {
+        let s = h.stamp(stage);
+        if s.received_ns > 0 && s.published_ns >= s.received_ns {
+            v.push((stage.name(), s.published_ns - s.received_ns));
+        }
+    }
+    let (a, b) = (
+        h.stamp(Stage::Camera).published_ns,
+        h.stamp(Stage::GraspExecutor).published_ns,
+    );
+    if a > 0 && b >= a {
+        v.push(("end_to_end", b - a));
+    }
+    v
+}
+
+fn status_name(s: u32) -> &'static str {
+    match s {
+        outcome_status::HIT => "hit",
+        outcome_status::MISS => "miss",
+        outcome_status::NO_GRASP => "no grasp",
+        outcome_status::REJECTED => "rejected",
+        outcome_status::UNJUDGED => "unjudged",
+        _ => "?",
+    }
+}
+
+/// Runs the graph and collects `frames` outcomes.
+pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
+    if args.frames == 0 || args.categories.is_empty() {
+        bail!("--frames and --categories must not be empty");
+    }
+    for c in &args.categories {
+        sketchgrasp_world::Category::from_name(c).map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    if args.random_weights.is_none() && !args.model.join("model.safetensors").exists() {
+        bail!(
+            "no trained weights at {} (model.safetensors missing); pass --model DIR or --random-weights SEED",
+            args.model.display()
+        );
+    }
+    let exe = std::env::current_exe().context("locating this executable")?;
+    let prefix = format!("sgdemo_{}_", std::process::id());
+    let dir = std::env::temp_dir().join(format!("sketchgrasp-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut args = args.clone();
+    args.model = std::fs::canonicalize(&args.model).unwrap_or(args.model.clone());
+    if let Some(c) = &args.model_config {
+        args.model_config =
+            Some(std::fs::canonicalize(c).with_context(|| format!("{}", c.display()))?);
+    }
+    let text = graph_toml(&args, Some(&prefix), &Launch::MultiCall(exe));
+    let file = dir.join("demo.toml");
+    std::fs::write(&file, &text)?;
+    // Subscribe before anything runs, so the first outcome cannot be missed.
+    let rt = Runtime::new(&prefix, "demo")?;
+    let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME)?;
+    let plan = sketchgrasp_launch::Plan::from_file(&file)?;
+    let mut options = sketchgrasp_launch::LaunchOptions::quiet();
+    options.print_output = !quiet;
+    let graph = sketchgrasp_launch::Launcher::start_with(plan, options)?;
+    let mut results: BTreeMap<u64, FrameResult> = BTreeMap::new();
+    let mut failure = None;
+    let exit = rt.run(
+        &[outcomes.wait_with_deadline(Duration::from_secs(args.timeout_s))],
+        None,
+        |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    while let Ok(Some(s)) = outcomes.subscriber.receive() {
+                        let h = *s.user_header();
+                        let o = s.payload();
+                        if h.seq >= args.frames {
+                            continue;
+                        }
+                        results.entry(h.seq).or_insert(FrameResult {
+                            seq: h.seq,
+                            category: h.category.as_str().to_string(),
+                            grasp: (o.has_grasp == 1).then_some(o.grasp),
+                            hit: o.status == outcome_status::HIT,
+                            status: o.status,
+                            header: h,
+                        });
+                    }
+                }
+                Wake::Deadline(_) => {
+                    failure = Some(format!(
+                        "no outcome for {} s after {} of {} frames",
+                        args.timeout_s,
+                        results.len(),
+                        args.frames
+                    ));
+                    return Flow::Stop;
+                }
+                _ => {}
+            }
+            if results.len() as u64 >= args.frames {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
+        },
+    );
+    let outcome = graph.shutdown();
+    drop(outcomes);
+    drop(rt);
+    sketchgrasp_service_runtime::remove_run_leftovers(&prefix)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    let left = sketchgrasp_service_runtime::run_leftovers(&prefix);
+    if !left.is_empty() {
+        bail!("the run left shared-memory files behind: {left:?}");
+    }
+    if !outcome.stuck.is_empty() {
+        bail!("processes did not exit: {:?}", outcome.stuck);
+    }
+    exit?;
+    if let Some(f) = failure {
+        bail!(f);
+    }
+    Ok(results.into_values().collect())
+}
+
+/// p50/p90/p99/max in milliseconds per stage.
+pub fn latency_table(results: &[FrameResult]) -> Vec<(String, [f64; 4])> {
+    let mut hists: BTreeMap<&'static str, hdrhistogram::Histogram<u64>> = BTreeMap::new();
+    for r in results {
+        for (stage, ns) in latencies(&r.header) {
+            hists
+                .entry(stage)
+                .or_insert_with(|| {
+                    // 1 ns to 1 h at 3 significant digits.
+                    hdrhistogram::Histogram::new_with_bounds(1, 3_600_000_000_000, 3)
+                        .expect("valid bounds")
+                })
+                .saturating_record(ns.max(1));
+        }
+    }
+    let order: Vec<&str> = Stage::ALL
+        .iter()
+        .map(|s| s.name())
+        .chain(["end_to_end"])
+        .collect();
+    order
+        .into_iter()
+        .filter_map(|name| {
+            hists.get(name).map(|h| {
+                let ms = |v: u64| v as f64 / 1e6;
+                (
+                    name.to_string(),
+                    [
+                        ms(h.value_at_quantile(0.5)),
+                        ms(h.value_at_quantile(0.9)),
+                        ms(h.value_at_quantile(0.99)),
+                        ms(h.max()),
+                    ],
+                )
+            })
+        })
+        .collect()
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(name) = &args.service {
+        return run_service(name, &args.service_args);
+    }
+    if args.print_graph {
+        print!("{}", graph_toml(&args, None, &Launch::Binaries));
+        return Ok(());
+    }
+    let results = run_graph(&args, true)?;
+    for r in &results {
+        let grasp = match &r.grasp {
+            Some(g) => format!(
+                "({:.0}, {:.0}) w {:.0} h {:.0} θ {:.0}° score {:.2}",
+                g.x, g.y, g.w, g.h, g.theta_deg, g.score
+            ),
+            None => "none".into(),
+        };
+        println!(
+            "frame {:>3}  query {:<12} grasp {:<48} {}",
+            r.seq,
+            r.category,
+            grasp,
+            status_name(r.status)
+        );
+    }
+    let table = latency_table(&results);
+    println!(
+        "\n{:<16} {:>9} {:>9} {:>9} {:>9}",
+        "stage (ms)", "p50", "p90", "p99", "max"
+    );
+    for (name, v) in &table {
+        println!(
+            "{name:<16} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
+            v[0], v[1], v[2], v[3]
+        );
+    }
+    let hits = results.iter().filter(|r| r.hit).count();
+    let hit_rate = hits as f64 / results.len().max(1) as f64;
+    println!(
+        "\nhit rate: {hits}/{} = {:.1}%",
+        results.len(),
+        100.0 * hit_rate
+    );
+    if let Some(path) = &args.json {
+        let frames: Vec<serde_json::Value> = results
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "seq": r.seq,
+                    "category": r.category,
+                    "grasp": r.grasp.map(|g| serde_json::json!({
+                        "x": g.x, "y": g.y, "w": g.w, "h": g.h,
+                        "theta_deg": g.theta_deg, "score": g.score
+                    })),
+                    "hit": r.hit,
+                })
+            })
+            .collect();
+        let latency: serde_json::Map<String, serde_json::Value> = table
+            .iter()
+            .map(|(n, v)| {
+                (
+                    n.clone(),
+                    serde_json::json!({"p50": v[0], "p90": v[1], "p99": v[2], "max": v[3]}),
+                )
+            })
+            .collect();
+        let doc =
+            serde_json::json!({"frames": frames, "hit_rate": hit_rate, "latency_ms": latency});
+        std::fs::write(path, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn launch_demo_toml_is_the_default_graph() {
+        let args = Args::try_parse_from(["demo", "--model", "../models/default"]).unwrap();
+        let want = graph_toml(&args, None, &Launch::Binaries);
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/demo.toml");
+        let have = std::fs::read_to_string(path).unwrap();
+        assert_eq!(
+            have, want,
+            "regenerate with `sketchgrasp demo --print-graph --model ../models/default`"
+        );
+    }
+
+    #[test]
+    fn latencies_come_from_the_stamps() {
+        let mut h = Header::default();
+        h.stamp_mut(Stage::Camera).published_ns = 100;
+        *h.stamp_mut(Stage::ImageEncoder) = sketchgrasp_ipc_types::StageStamp {
+            received_ns: 110,
+            computed_ns: 150,
+            published_ns: 160,
+        };
+        h.stamp_mut(Stage::GraspExecutor).received_ns = 200;
+        h.stamp_mut(Stage::GraspExecutor).published_ns = 250;
+        let l = latencies(&h);
+        assert_eq!(
+            l,
+            vec![
+                ("image_encoder", 50),
+                ("grasp_executor", 50),
+                ("end_to_end", 150)
+            ]
+        );
+    }
 }
