@@ -303,3 +303,24 @@ fn other_profiles_and_non_mcap_files_are_refused_clearly() {
         .contains("cannot open"));
     let _ = schemas::PROFILE;
 }
+
+/// The checked-in sample (`recordings/sample.mcap`, made from the synthetic world by the camera
+/// and sketch-source services with the recorder; see `recordings/README.md`).
+#[test]
+fn the_sample_recording_is_complete_and_replayable() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../recordings/sample.mcap");
+    let rec = Recording::open(&path).unwrap();
+    assert_eq!(rec.health(), &Health::Complete);
+    let info = rec.info();
+    assert!(info.size_bytes <= 10 * 1024 * 1024);
+    assert_eq!(count(&info, TOPIC_COLOR), count(&info, TOPIC_FRAME_HEADER));
+    assert!(count(&info, TOPIC_COLOR) > 0 && count(&info, TOPIC_SKETCH_QUERY) > 0);
+    let loaded = sketchgrasp_recording::replay::load(&rec, &Default::default()).unwrap();
+    assert!(loaded.warning.is_none());
+    let frames = loaded
+        .items
+        .iter()
+        .filter(|t| matches!(t.item, sketchgrasp_recording::replay::Item::Frame(_)))
+        .count() as u64;
+    assert_eq!(frames, count(&info, TOPIC_COLOR));
+}

@@ -155,3 +155,20 @@ fn python_mcap_reads_what_a_killed_recorder_left() {
     );
     assert!(ok, "{text}");
 }
+
+#[test]
+fn python_mcap_reads_the_sample_recording() {
+    let Some(py) = python() else { return };
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../recordings/sample.mcap");
+    let (ok, text) = check(
+        &py,
+        &path,
+        &[
+            "--expect",
+            "/camera/frame/color=8",
+            "--expect",
+            "/sketch/query=1",
+        ],
+    );
+    assert!(ok, "{text}");
+}
