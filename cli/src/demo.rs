@@ -472,9 +472,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 mod tests {
     use super::*;
 
+    #[derive(clap::Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        args: Args,
+    }
+
     #[test]
     fn launch_demo_toml_is_the_default_graph() {
-        let args = Args::try_parse_from(["demo", "--model", "../models/default"]).unwrap();
+        let args = Wrap::try_parse_from(["demo", "--model", "../models/default"])
+            .unwrap()
+            .args;
         let want = graph_toml(&args, None, &Launch::Binaries);
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/demo.toml");
         let have = std::fs::read_to_string(path).unwrap();
