@@ -59,7 +59,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )
     .with_context(|| format!("cannot replay {}", args.file.display()))?;
     if let Some(w) = &loaded.warning {
-        eprintln!("warning: {w}; replaying the {} readable messages", loaded.items.len());
+        eprintln!(
+            "warning: {w}; replaying the {} readable messages",
+            loaded.items.len()
+        );
     }
     let replayer = Replayer::new(&args.prefix, &loaded.items, args.max_speed)?;
     let stats = replayer.run(
@@ -76,7 +79,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         stats.frames,
         stats.queries,
         stats.passes,
-        if stats.interrupted { ", interrupted" } else { "" }
+        if stats.interrupted {
+            ", interrupted"
+        } else {
+            ""
+        }
     );
     Ok(())
 }
