@@ -1,8 +1,155 @@
-//! Not built yet: see the open issues.
+//! `sketchgrasp eval`: the paper's evaluation (Table I: R@k and P@k, k = 1, 3, 5, 10).
+//!
+//! The predictor is one of: a model directory (`--weights`, the detector's staged network), a
+//! predictions file made elsewhere (`--predictions`), or the sketch-agnostic baseline.
+
+use anyhow::{bail, Context};
+use sketchgrasp_model::grasp::Grasp;
+use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query};
+use sketchgrasp_world::metrics::{Metrics, KS};
+use sketchgrasp_world::SketchSplit;
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Baseline {
+    /// Ground-truth grasps of all objects in the image, in random order.
+    SketchAgnostic,
+}
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset directory (VMRD layout; scoring needs only Annotations/ and Grasps/).
+    #[arg(long)]
+    data: PathBuf,
+    /// Sketch set that asks the queries: testA or testB (train also accepted).
+    #[arg(long, default_value = "testA")]
+    split: String,
+    /// Image set listed in ImageSets/Main/.
+    #[arg(long, default_value = "test")]
+    image_set: String,
+    /// Model directory (model.toml + model.safetensors).
+    #[arg(long, conflicts_with_all = ["predictions", "baseline"])]
+    weights: Option<PathBuf>,
+    /// Score predictions made elsewhere (JSON, see the module docs of sketchgrasp_world::eval).
+    #[arg(long, conflicts_with = "baseline")]
+    predictions: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    baseline: Option<Baseline>,
+    /// Also write the figures as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Grasps asked of the model per query.
+    #[arg(long, default_value_t = 10)]
+    top_k: usize,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let Some(split) = SketchSplit::from_name(&a.split) else {
+        bail!("--split '{}' is not one of testA, testB, train", a.split);
+    };
+    let (set, unknown) = EvalSet::load(&a.data, &a.image_set, split)
+        .with_context(|| format!("loading {} from {}", a.image_set, a.data.display()))?;
+    if unknown > 0 {
+        eprintln!("note: {unknown} annotated objects are not of our categories and were skipped");
+    }
+    if set.num_queries() == 0 {
+        bail!(
+            "{} '{}' has no queries (no objects with grasps)",
+            a.data.display(),
+            a.image_set
+        );
+    }
+    let (method, metrics) = if let Some(p) = &a.predictions {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        let preds = parse_predictions(&text, &p.display().to_string(), &set)?;
+        let (m, _) = set.evaluate(|q: &Query| {
+            Ok::<_, anyhow::Error>(
+                preds
+                    .get(&(q.image_id.to_string(), q.category))
+                    .cloned()
+                    .unwrap_or_default(),
+            )
+        })?;
+        (format!("predictions {}", p.display()), m)
+    } else if let Some(Baseline::SketchAgnostic) = a.baseline {
+        let (m, _) = set.evaluate(set.sketch_agnostic(0))?;
+        ("sketch-agnostic".to_string(), m)
+    } else if let Some(dir) = &a.weights {
+        (
+            format!("model {}", dir.display()),
+            evaluate_model(&set, dir, a.top_k)?,
+        )
+    } else {
+        bail!(
+            "choose a predictor: --weights DIR, --predictions FILE or --baseline sketch-agnostic"
+        );
+    };
+    print_table(split, &method, &metrics);
+    if let Some(out) = &a.json {
+        std::fs::write(out, to_json(split, &metrics).to_string())
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
+    Ok(())
+}
+
+fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow::Result<Metrics> {
+    use sketchgrasp_detector::Network;
+    use sketchgrasp_sketch::{Sketch, Stroke};
+    let net =
+        Network::load(dir).with_context(|| format!("loading the model in {}", dir.display()))?;
+    // Queries come image by image: encode each image once.
+    let mut cached: Option<(String, sketchgrasp_model::Tensor)> = None;
+    let (m, _) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
+        if cached.as_ref().is_none_or(|(id, _)| id != q.image_id) {
+            let img = image::open(&q.image_path)
+                .with_context(|| format!("reading {}", q.image_path.display()))?
+                .to_rgb8();
+            let (w, h) = (img.width() as usize, img.height() as usize);
+            let fc = net
+                .encode_image(img.as_raw(), w, h)
+                .with_context(|| format!("encoding {}", q.image_path.display()))?;
+            cached = Some((q.image_id.to_string(), fc));
+        }
+        let fc = &cached.as_ref().expect("set above").1;
+        let sketch = Sketch::new(q.sketch.iter().map(|s| Stroke::new(s.clone())).collect());
+        let fs = net
+            .encode_sketch(&sketch)
+            .with_context(|| format!("encoding sketch {}", q.sketch_key_id))?;
+        let folded = net.fold_query(&fs)?;
+        Ok(net.detect(fc.view(), &folded, top_k)?)
+    })?;
+    Ok(m)
+}
+
+fn print_table(split: SketchSplit, method: &str, m: &Metrics) {
+    println!(
+        "split {}, {} queries (figures in %)",
+        split.name(),
+        m.queries
+    );
+    let mut head = format!("{:<24}", "method");
+    let mut row = format!("{:<24}", method);
+    for (i, k) in KS.iter().enumerate() {
+        head.push_str(&format!(" {:>6}", format!("R@{k}")));
+        row.push_str(&format!(" {:>6.2}", 100.0 * m.recall[i]));
+    }
+    for (i, k) in KS.iter().enumerate() {
+        head.push_str(&format!(" {:>6}", format!("P@{k}")));
+        row.push_str(&format!(" {:>6.2}", 100.0 * m.precision[i]));
+    }
+    println!("{head}\n{row}");
+}
+
+fn to_json(split: SketchSplit, m: &Metrics) -> serde_json::Value {
+    let mut obj = serde_json::Map::new();
+    obj.insert("split".into(), split.name().into());
+    obj.insert("queries".into(), m.queries.into());
+    for (i, k) in KS.iter().enumerate() {
+        obj.insert(format!("R@{k}"), m.recall[i].into());
+    }
+    for (i, k) in KS.iter().enumerate() {
+        obj.insert(format!("P@{k}"), m.precision[i].into());
+    }
+    serde_json::Value::Object(obj)
 }

@@ -1,5 +1,7 @@
 //! Drawing ground truth over an image, for `world show` and debugging.
 
+use crate::vmrd::VmrdDataset;
+use crate::LoadError;
 use image::{Rgb, RgbImage};
 use sketchgrasp_model::grasp::Grasp;
 
@@ -42,6 +44,23 @@ pub fn grasp(img: &mut RgbImage, g: &Grasp) {
 /// An RGB8 buffer as an image (`None` if the length does not match).
 pub fn to_image(rgb: &[u8], width: u32, height: u32) -> Option<RgbImage> {
     RgbImage::from_raw(width, height, rgb.to_vec())
+}
+
+/// A dataset image with its ground-truth grasps drawn over it.
+pub fn dataset_overlay(ds: &VmrdDataset, id: &str) -> Result<RgbImage, LoadError> {
+    let path = ds.image_path(id);
+    let mut img = image::open(&path)
+        .map_err(|e| LoadError::Invalid {
+            file: path.display().to_string(),
+            message: format!("cannot read image: {e}"),
+        })?
+        .to_rgb8();
+    for (_, grasps) in ds.ground_truth(id)? {
+        for g in &grasps {
+            grasp(&mut img, g);
+        }
+    }
+    Ok(img)
 }
 
 #[cfg(test)]
