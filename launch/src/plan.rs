@@ -47,6 +47,9 @@ impl PlanContext {
             .parent()
             .filter(|p| !p.as_os_str().is_empty())
             .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        // Absolute, so that a relative executable does not depend on the child's `cwd`
+        // (std leaves it unspecified which directory a relative program is resolved against).
+        let graph_dir = std::path::absolute(&graph_dir).unwrap_or(graph_dir);
         PlanContext {
             origin: path.display().to_string(),
             graph_dir,

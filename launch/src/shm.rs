@@ -6,6 +6,7 @@
 //! Only nodes under the graph's prefix (`global.prefix`) are touched.
 
 use iceoryx2::config::Config;
+use iceoryx2::node::NodeCleanupFailure;
 use iceoryx2::prelude::*;
 
 use crate::error::StartError;
@@ -36,7 +37,7 @@ pub fn clean_stale_resources(prefix: &str) -> Result<StaleReport, StartError> {
     Node::<ipc::Service>::list(&config, |state| {
         match state {
             NodeState::Alive(_) => report.alive += 1,
-            NodeState::Dead(view) => match view.try_remove_stale_resources() {
+            NodeState::Dead(view) => match remove(view) {
                 Ok(()) => report.cleaned += 1,
                 Err(_) => report.failed += 1,
             },
@@ -49,4 +50,22 @@ pub fn clean_stale_resources(prefix: &str) -> Result<StaleReport, StartError> {
         message: e.to_string(),
     })?;
     Ok(report)
+}
+
+/// iceoryx2 lets only one thread per process clean at a time and reports the others as
+/// `AnotherInstanceIsCleaningUpTheNode`; that section is short, so retry a few times. A node
+/// someone else already cleaned is gone, which is what was wanted.
+fn remove(view: iceoryx2::node::DeadNodeView<ipc::Service>) -> Result<(), NodeCleanupFailure> {
+    let mut pause = std::time::Duration::from_millis(1);
+    for _ in 0..8 {
+        match view.clone().try_remove_stale_resources() {
+            Ok(()) | Err(NodeCleanupFailure::ResourcesAlreadyCleanedUp) => return Ok(()),
+            Err(NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode) => {
+                std::thread::sleep(pause);
+                pause *= 2;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    view.try_remove_stale_resources()
 }
