@@ -1,8 +1,4 @@
-//! Not built yet: see the open issues.
+//! `sketchgrasp train`: the command lives in `sketchgrasp-train` (so the training binary builds on
+//! its own); this module only re-exports it.
 
-#[derive(clap::Args)]
-pub struct Args {}
-
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not built yet")
-}
+pub use sketchgrasp_train::cli::{run, Args};

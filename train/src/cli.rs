@@ -1,0 +1,202 @@
+//! The `sketchgrasp train` command (also the `sketchgrasp-train` binary): train the network with
+//! candle and write the files the runtime loads.
+//!
+//! Data is generated on the fly: `--data synthetic:SEED` draws synthetic-world scenes and
+//! train-split sketches from SEED (what a CPU run wants: no dataset on disk); `--data toy:SEED` is
+//! a tiny stand-in world for smoke runs. `--out` receives `model.toml` + `model.safetensors` (the
+//! runtime's pair), `checkpoint.safetensors` + `checkpoint.json` (resume state, every
+//! `--checkpoint-every` iterations), `train_log.jsonl` (one line per iteration), `train.json` (the
+//! hyper-parameters) and `eval.json` (testA / testB at the end).
+
+use crate::data::DataSource;
+use crate::net::Network;
+use crate::toy::ToySource;
+use crate::trainer::{self, TrainConfig};
+use crate::world_data::WorldSource;
+use crate::world_eval;
+use anyhow::{bail, Context};
+use indicatif::{ProgressBar, ProgressStyle};
+use sketchgrasp_model::config::ModelConfig;
+use std::path::PathBuf;
+
+/// Arguments of `sketchgrasp train`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Training data: `synthetic:SEED` (scenes generated on the fly) or `toy:SEED`.
+    #[arg(long)]
+    data: String,
+    /// The architecture (`model.toml`); its `input` size is the training image size.
+    #[arg(long)]
+    config: PathBuf,
+    /// Output directory for weights, checkpoints and logs.
+    #[arg(long)]
+    out: PathBuf,
+    /// Few-shot: use only this many train sketches per category.
+    #[arg(long)]
+    sketches_per_class: Option<u64>,
+    #[arg(long, default_value_t = 10_000)]
+    iterations: u64,
+    /// Continue from the checkpoint in `--out`.
+    #[arg(long)]
+    resume: bool,
+    /// Compute threads for candle.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    #[arg(long, default_value_t = 0.01)]
+    lr: f64,
+    /// Multiply the learning rate by 0.75 every this many iterations.
+    #[arg(long, default_value_t = 2000)]
+    lr_step: u64,
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: u64,
+    /// Seed of the weight initialisation and the sampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Evaluation scenes per test split at the end (0 skips the evaluation).
+    #[arg(long, default_value_t = 200)]
+    eval_scenes: usize,
+    /// Only evaluate the model in `--out` (no training).
+    #[arg(long)]
+    eval_only: bool,
+}
+
+enum Data {
+    World(WorldSource),
+    Toy(ToySource),
+}
+
+/// Train (or with `--eval-only`, evaluate) as the arguments say.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    // candle's CPU kernels size their thread pools from this variable.
+    std::env::set_var("RAYON_NUM_THREADS", args.threads.to_string());
+    let config = ModelConfig::load(&args.config)?;
+    let (kind, seed) = args.data.split_once(':').with_context(|| {
+        format!(
+            "--data `{}`: expected synthetic:SEED or toy:SEED",
+            args.data
+        )
+    })?;
+    let seed: u64 = seed
+        .parse()
+        .with_context(|| format!("--data `{}`: SEED must be an integer", args.data))?;
+    let (w, h) = (config.input.width, config.input.height);
+    let mut data = match kind {
+        "synthetic" => Data::World(WorldSource::new(
+            sketchgrasp_world::SceneConfig::with_size(w as u32, h as u32),
+            seed,
+            args.sketches_per_class,
+            &config.sketch,
+        )),
+        "toy" => Data::Toy(ToySource {
+            width: w,
+            height: h,
+            seed,
+        }),
+        other => bail!(
+            "--data `{other}:…`: unknown source (synthetic:SEED or toy:SEED; datasets on disk \
+             are not supported by training yet)"
+        ),
+    };
+    let cfg = TrainConfig {
+        iterations: args.iterations,
+        seed: args.seed,
+        lr: args.lr,
+        lr_step: args.lr_step,
+        checkpoint_every: args.checkpoint_every.max(1),
+        ..TrainConfig::default()
+    };
+    let net = Network::new(&config, args.seed)?;
+    if args.eval_only {
+        let loaded = trainer::load_model(&args.out)?;
+        return evaluate(&loaded, &data, &args);
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let meta = serde_json::json!({
+        "train": &cfg,
+        "data": &args.data,
+        "sketches_per_class": args.sketches_per_class,
+        "threads": args.threads,
+    });
+    std::fs::write(
+        args.out.join("train.json"),
+        serde_json::to_string_pretty(&meta)?,
+    )?;
+
+    let bar = ProgressBar::new(cfg.iterations);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {per_sec} {msg}",
+        )
+        .expect("a valid template"),
+    );
+    let mut smoothed: Option<[f32; 5]> = None;
+    let mut on_step = |r: &trainer::StepReport| {
+        let l = r.loss;
+        let now = [l.total, l.rpn_cls, l.rpn_box, l.roi_cls, l.roi_box];
+        let s = smoothed.get_or_insert(now);
+        for (a, b) in s.iter_mut().zip(now) {
+            *a = 0.95 * *a + 0.05 * b;
+        }
+        bar.set_position(r.iteration);
+        bar.set_message(format!(
+            "loss {:.3} (rpn {:.3}/{:.3} roi {:.3}/{:.3}) lr {:.2e}",
+            s[0], s[1], s[2], s[3], s[4], r.lr
+        ));
+        if !bar.is_hidden() {
+            return;
+        }
+        // Not a terminal (a background run logging to a file): a plain line now and then.
+        if r.iteration.is_multiple_of(50) {
+            eprintln!(
+                "it {} loss {:.3} (rpn {:.3}/{:.3} roi {:.3}/{:.3}) lr {:.2e} {:.2}s/it",
+                r.iteration, s[0], s[1], s[2], s[3], s[4], r.lr, r.seconds
+            );
+        }
+    };
+    let source: &mut dyn DataSource = match &mut data {
+        Data::World(w) => w,
+        Data::Toy(t) => t,
+    };
+    trainer::train(&net, source, &cfg, &args.out, args.resume, &mut on_step)?;
+    bar.finish();
+    evaluate(&net, &data, &args)
+}
+
+fn evaluate(net: &Network, data: &Data, args: &Args) -> anyhow::Result<()> {
+    let Data::World(world) = data else {
+        return Ok(());
+    };
+    if args.eval_scenes == 0 {
+        return Ok(());
+    }
+    let mut rows = Vec::new();
+    println!("split  queries  R@1    R@3    R@5    R@10   P@1    P@10");
+    for split in [
+        sketchgrasp_world::SketchSplit::TestA,
+        sketchgrasp_world::SketchSplit::TestB,
+    ] {
+        let r = world_eval::evaluate(net, world, split, args.eval_scenes)?;
+        let m = &r.metrics;
+        println!(
+            "{:<6} {:>7}  {:.3}  {:.3}  {:.3}  {:.3}  {:.3}  {:.3}",
+            r.split,
+            m.queries,
+            m.recall[0],
+            m.recall[1],
+            m.recall[2],
+            m.recall[3],
+            m.precision[0],
+            m.precision[3]
+        );
+        rows.push(r);
+    }
+    std::fs::write(
+        args.out.join("eval.json"),
+        serde_json::to_string_pretty(&rows)?,
+    )?;
+    Ok(())
+}

@@ -1,0 +1,260 @@
+//! The training loop end to end on the toy world: loss falls, checkpoints resume exactly, a NaN
+//! stops training keeping the last good checkpoint, exported weights load back, and gradients
+//! agree with finite differences.
+
+use rand::SeedableRng;
+use sketchgrasp_model::config::{ModelConfig, TrunkConfig};
+use sketchgrasp_train::data::{Augment, DataSource, Sample};
+use sketchgrasp_train::net::Network;
+use sketchgrasp_train::toy::ToySource;
+use sketchgrasp_train::trainer::{self, scene_loss, TrainConfig};
+use sketchgrasp_train::TrainError;
+
+fn tiny_config() -> ModelConfig {
+    let mut c = ModelConfig::paper();
+    c.input.width = 96;
+    c.input.height = 64;
+    c.trunk = TrunkConfig::resnet18(8);
+    c.sketch.hidden = 16;
+    c.rpn.mid_channels = 32;
+    c.rpn.anchor_scales = vec![1.0, 2.0];
+    c.rpn.anchor_ratios = vec![0.5, 2.0];
+    c.rpn.pre_nms_top_n = 200;
+    c.rpn.post_nms_top_n = 50;
+    c.roi_head.reduce_channels = 8;
+    c.roi_head.fc_width = 32;
+    c
+}
+
+fn tiny_train(iterations: u64) -> TrainConfig {
+    TrainConfig {
+        iterations,
+        lr: 0.01,
+        warmup: 5,
+        lr_step: 1000,
+        rpn_batch: 64,
+        roi_batch: 64,
+        train_pre_nms: 200,
+        train_post_nms: 50,
+        checkpoint_every: 10,
+        augment: Augment {
+            flip: 0.0,
+            ..Augment::default()
+        },
+        ..TrainConfig::default()
+    }
+}
+
+fn toy() -> ToySource {
+    ToySource {
+        width: 96,
+        height: 64,
+        seed: 3,
+    }
+}
+
+#[test]
+fn loss_falls_on_the_toy_world() {
+    let dir = tempfile::tempdir().unwrap();
+    let net = Network::new(&tiny_config(), 1).unwrap();
+    let cfg = tiny_train(60);
+    let mut losses = Vec::new();
+    trainer::train(&net, &mut toy(), &cfg, dir.path(), false, &mut |r| {
+        losses.push(r.loss.total)
+    })
+    .unwrap();
+    let first: f32 = losses[..10].iter().sum::<f32>() / 10.0;
+    let last: f32 = losses[50..].iter().sum::<f32>() / 10.0;
+    assert!(last < 0.6 * first, "loss {first} → {last}");
+    let log = std::fs::read_to_string(dir.path().join(trainer::LOG_FILE)).unwrap();
+    assert_eq!(log.lines().count(), 60);
+    // The exported runtime files load back into the same outputs.
+    let back = trainer::load_model(dir.path()).unwrap();
+    let s = toy().scene(999).0;
+    let g = &s.queries[0].graph;
+    let a = sketchgrasp_train::infer::detect(&net, &s.rgb, 96, 64, g).unwrap();
+    let b = sketchgrasp_train::infer::detect(&back, &s.rgb, 96, 64, g).unwrap();
+    assert_eq!(a.rpn_logits, b.rpn_logits);
+    assert_eq!(a.grasps.len(), b.grasps.len());
+}
+
+#[test]
+fn resume_continues_exactly() {
+    let straight = tempfile::tempdir().unwrap();
+    let split = tempfile::tempdir().unwrap();
+    let net_a = Network::new(&tiny_config(), 2).unwrap();
+    trainer::train(
+        &net_a,
+        &mut toy(),
+        &tiny_train(20),
+        straight.path(),
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    let net_b = Network::new(&tiny_config(), 2).unwrap();
+    trainer::train(
+        &net_b,
+        &mut toy(),
+        &tiny_train(10),
+        split.path(),
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    // A fresh process: new network, resume from the directory.
+    let net_c = Network::new(&tiny_config(), 99).unwrap();
+    trainer::train(
+        &net_c,
+        &mut toy(),
+        &tiny_train(20),
+        split.path(),
+        true,
+        &mut |_| {},
+    )
+    .unwrap();
+    let a = net_a.params.export();
+    let c = net_c.params.export();
+    for (name, ta) in &a {
+        let diff = (ta - &c[name])
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-5, "{name} differs by {diff}");
+    }
+    // Starting over in a directory that holds a checkpoint is refused.
+    let err = trainer::train(
+        &net_c,
+        &mut toy(),
+        &tiny_train(20),
+        split.path(),
+        false,
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
+}
+
+/// Yields NaN pixels from one iteration on.
+struct Poisoned {
+    inner: ToySource,
+    from: u64,
+}
+
+impl DataSource for Poisoned {
+    fn sample(&mut self, iteration: u64) -> Result<Sample, TrainError> {
+        let mut s = self.inner.sample(iteration)?;
+        if iteration >= self.from {
+            s.rgb[5] = f32::NAN;
+        }
+        Ok(s)
+    }
+}
+
+#[test]
+fn nan_loss_stops_and_keeps_the_last_good_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let net = Network::new(&tiny_config(), 4).unwrap();
+    let mut src = Poisoned {
+        inner: toy(),
+        from: 15,
+    };
+    let err = trainer::train(
+        &net,
+        &mut src,
+        &tiny_train(30),
+        dir.path(),
+        false,
+        &mut |_| {},
+    )
+    .unwrap_err();
+    match &err {
+        TrainError::Diverged {
+            iteration,
+            last_good,
+            ..
+        } => {
+            assert_eq!((*iteration, *last_good), (15, 10));
+        }
+        other => panic!("expected divergence, got {other}"),
+    }
+    assert!(err.to_string().contains("last good checkpoint"), "{err}");
+    let state = std::fs::read_to_string(dir.path().join(trainer::STATE_FILE)).unwrap();
+    assert!(state.contains("\"iteration\": 10"), "{state}");
+    // The kept weights are finite and load.
+    let back = trainer::load_model(dir.path()).unwrap();
+    for (name, t) in back.params.export() {
+        let s = t.sum_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(s.is_finite(), "{name}");
+    }
+}
+
+#[test]
+fn gradients_match_finite_differences() {
+    let net = Network::new(&tiny_config(), 5).unwrap();
+    // No RPN proposals: the ROI head trains on the ground-truth boxes alone, so the loss is a
+    // smooth function of every weight (proposal selection would make it jump).
+    let cfg = TrainConfig {
+        train_pre_nms: 0,
+        ..tiny_train(1)
+    };
+    let sample = toy().scene(7).0;
+    let loss_at = || {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (l, _) = scene_loss(&net, &sample, &[], &cfg, &mut rng).unwrap();
+        l
+    };
+    let grads = loss_at().backward().unwrap();
+    // Per tensor, the element with the largest gradient: far above the f32 noise of the quotient.
+    let probes = [
+        "roi_head.cls_score.weight",
+        "roi_head.fc7.weight",
+        "roi_head.fc6.weight",
+        "roi_head.reduce.weight",
+        "rpn.conv.weight",
+        "fusion.weight",
+        "sketch.proj.weight",
+        "sketch.conv2.lin.weight",
+        "sketch.conv0.lin.weight",
+        "layer2.0.downsample.0.weight",
+        "bn1.weight",
+        "conv1.weight",
+    ];
+    let mut bad = 0;
+    for name in probes {
+        let var = &net.params.vars[name];
+        let g: Vec<f32> = grads
+            .get(var.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let index = (0..g.len())
+            .max_by(|&a, &b| g[a].abs().total_cmp(&g[b].abs()))
+            .unwrap();
+        let orig: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let eval = |delta: f32| {
+            let mut p = orig.clone();
+            p[index] += delta;
+            var.set(&candle_core::Tensor::from_vec(p, var.dims(), var.device()).unwrap())
+                .unwrap();
+            loss_at().to_scalar::<f32>().unwrap() as f64
+        };
+        let h = 5e-3f32;
+        let fd = (eval(h) - eval(-h)) / (2.0 * h as f64);
+        eval(0.0);
+        let an = g[index] as f64;
+        // 20 %: ReLU and max kinks inside ±h blur single elements; a wrong backward (a 4× pool
+        // gradient, a missing term, a sign) is far outside it.
+        let tol = 0.2 * an.abs().max(fd.abs()) + 2e-4;
+        eprintln!("{name}[{index}]: analytic {an}, numeric {fd}");
+        // A zero gradient would make the comparison vacuous: every probe must carry signal.
+        bad += usize::from((fd - an).abs() >= tol || an.abs() < 1e-5);
+    }
+    assert_eq!(bad, 0);
+}
