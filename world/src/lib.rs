@@ -20,9 +20,11 @@
 
 pub mod camera;
 pub mod category;
+pub mod cornell;
 pub mod dataset;
 pub mod draw;
 pub mod eval;
+pub mod graspnet;
 pub mod metrics;
 mod noise;
 pub mod scene;
