@@ -190,3 +190,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("[{NAME}] frames={frames} in_place={in_place} copied={copied}");
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sketchgrasp_ipc_types::TensorMeta;
+
+    #[test]
+    fn a_feature_map_that_disagrees_with_its_header_is_named() {
+        let h = Header {
+            seq: 2,
+            tensor: TensorMeta {
+                height: 8,
+                width: 10,
+                channels: 32,
+                stride: 16,
+            },
+            ..Header::default()
+        };
+        assert_eq!(
+            check_features(&h, 8 * 10 * 32, 32).unwrap(),
+            Nhwc::new(1, 8, 10, 32)
+        );
+        let err = check_features(&h, 100, 32).unwrap_err().to_string();
+        assert!(err.contains("frame 2") && err.contains("100"), "{err}");
+        let err = check_features(&h, 8 * 10 * 32, 64).unwrap_err().to_string();
+        assert!(err.contains("32 channels"), "{err}");
+    }
+}

@@ -152,3 +152,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     })?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_frame_of_the_wrong_size_is_named() {
+        let mut h = Header {
+            seq: 4,
+            ..Header::default()
+        };
+        h.frame.width = 160;
+        h.frame.height = 128;
+        let ok = sketchgrasp_ipc_types::frame_len(160, 128);
+        assert_eq!(check_frame(&h, ok, 16).unwrap(), (160, 128));
+        let err = check_frame(&h, ok - 1, 16).unwrap_err().to_string();
+        assert!(err.contains("frame 4") && err.contains("160x128"), "{err}");
+        h.frame.width = 150;
+        let err = check_frame(&h, ok, 16).unwrap_err().to_string();
+        assert!(err.contains("multiples of 16"), "{err}");
+    }
+}
