@@ -540,11 +540,13 @@ impl Network {
         Ok(RpnOut { logits, deltas })
     }
 
-    /// The ROI head's reduced map, laid out for pooling: `[h·w, R]`.
+    /// The ROI head's reduction without its bias, laid out for pooling: `[h·w, R]`. The head is
+    /// `ReLU(reduce(ROIAlign(F)))` per ROI; the reduction is linear, so it runs once on the map
+    /// before ROI Align and the bias and ReLU after it (exactly what the runtime does).
     pub fn roi_features(&self, f: &Tensor) -> Result<Tensor> {
         let (_, _, h, w) = f.dims4()?;
         let r = self.config.roi_head.reduce_channels;
-        let red = self.conv_bias(f, "roi_head.reduce", 0)?.relu()?;
+        let red = conv2d_gemm(f, self.w("roi_head.reduce.weight")?, 1, 0)?;
         Ok(red.reshape((r, h * w))?.t()?.contiguous()?)
     }
 
@@ -570,6 +572,8 @@ impl Network {
         let m = Tensor::from_vec(m, (n * p * p, fh * fw), &self.device)?;
         let pooled = m
             .matmul(feats)?
+            .broadcast_add(self.w("roi_head.reduce.bias")?)?
+            .relu()?
             .reshape((n, p * p, r))?
             .transpose(1, 2)?
             .contiguous()?

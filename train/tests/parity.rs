@@ -1,0 +1,137 @@
+//! The candle network and the faer runtime (`sketchgrasp-detector`) on the same weights and inputs
+//! agree on Fc, Fs, the RPN outputs and the final grasps, within 1e-4 relative.
+
+use candle_core::Tensor;
+use sketchgrasp_model::config::{ModelConfig, TrunkConfig};
+use sketchgrasp_sketch::{preprocess, PreprocessConfig, Sketch, Stroke};
+use sketchgrasp_train::net::Network;
+use sketchgrasp_train::{infer, trainer, world_data};
+use sketchgrasp_world::{generate_sketch, Category, Scene, SceneConfig, SketchSplit};
+use std::collections::BTreeMap;
+
+fn small_config() -> ModelConfig {
+    let mut c = ModelConfig::paper();
+    c.input.width = 128;
+    c.input.height = 96;
+    c.trunk = TrunkConfig::resnet18(8);
+    c.sketch.hidden = 16;
+    c.rpn.mid_channels = 32;
+    c.rpn.anchor_scales = vec![0.5, 1.0, 2.0];
+    c.rpn.anchor_ratios = vec![0.5, 1.0];
+    c.rpn.pre_nms_top_n = 300;
+    c.rpn.post_nms_top_n = 60;
+    c.roi_head.reduce_channels = 8;
+    c.roi_head.fc_width = 32;
+    c
+}
+
+/// Seeded random weights with non-trivial BatchNorm (random γ, β and running statistics), so
+/// every residual branch and every fold is exercised.
+fn randomised(net: &Network) {
+    let mut state = 12345u64;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    };
+    let mut out = BTreeMap::new();
+    for (name, t) in net.params.export() {
+        let n = t.elem_count();
+        let bn = name.contains("bn") || name.contains("downsample.1");
+        let v: Vec<f32> = if name.ends_with("running_var") {
+            (0..n).map(|_| 0.5 + next().abs() * 2.0).collect()
+        } else if bn || name.ends_with("running_mean") {
+            (0..n)
+                .map(|_| 0.2 * next() + if name.ends_with(".weight") { 1.0 } else { 0.0 })
+                .collect()
+        } else if name.starts_with("rpn.") || name.starts_with("roi_head.") {
+            // The default head init (std 0.01) leaves scores nearly tied; spread them.
+            let t: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+            t.iter().map(|x| x * 10.0 + 0.05 * next()).collect()
+        } else {
+            t.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        out.insert(name, Tensor::from_vec(v, t.dims(), &net.device).unwrap());
+    }
+    net.params.import(&out, "randomised").unwrap();
+}
+
+fn max_rel(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+        / scale
+}
+
+#[test]
+fn candle_and_runtime_agree() {
+    let cfg = small_config();
+    let net = Network::new(&cfg, 7).unwrap();
+    randomised(&net);
+    let dir = tempfile::tempdir().unwrap();
+    trainer::export_model(&net, dir.path()).unwrap();
+    let runtime = sketchgrasp_detector::Network::load(dir.path()).unwrap();
+
+    let scene = Scene::generate(&SceneConfig::with_size(128, 96), 5).unwrap();
+    let rgb: Vec<f32> = scene.rgb.iter().map(|&v| v as f32 / 255.0).collect();
+    let pre = PreprocessConfig::from(&cfg.sketch);
+    let graph = world_data::sketch_graph(Category::Mouse, SketchSplit::TestA, 3, &pre).unwrap();
+    let ours = infer::detect(&net, &rgb, 128, 96, &graph).unwrap();
+
+    let fc = runtime.encode_image(&scene.rgb, 128, 96).unwrap();
+    let strokes = generate_sketch(Category::Mouse, SketchSplit::TestA, 3);
+    let sketch = Sketch::new(strokes.into_iter().map(Stroke::new).collect());
+    let fs = runtime
+        .encode_graph(&preprocess(&sketch, &pre).unwrap())
+        .unwrap();
+    let q = runtime.fold_query(&fs).unwrap();
+    let det = runtime.detect_staged(fc.view(), &q, 100).unwrap();
+
+    // Fc: ours is [C, h, w], the runtime's NHWC [h, w, C].
+    let (fh, fw) = ours.feature_size;
+    let c = cfg.feature_channels();
+    let mut ours_nhwc = vec![0.0; ours.fc.len()];
+    for ch in 0..c {
+        for p in 0..fh * fw {
+            ours_nhwc[p * c + ch] = ours.fc[ch * fh * fw + p];
+        }
+    }
+    let e = max_rel(fc.data(), &ours_nhwc);
+    assert!(e < 1e-4, "Fc differs: {e}");
+    let e = max_rel(&fs, &ours.fs);
+    assert!(e < 1e-4, "Fs differs: {e}");
+    // RPN: ours anchor-major [A·hw] and [A·hw, 4]; the runtime's cell-major [hw, A], [hw, 4A].
+    let a = cfg.rpn.num_anchors();
+    let hw = fh * fw;
+    let mut logits = vec![0.0; a * hw];
+    let mut deltas = vec![0.0; a * hw * 4];
+    for an in 0..a {
+        for p in 0..hw {
+            logits[p * a + an] = ours.rpn_logits[an * hw + p];
+            for d in 0..4 {
+                deltas[p * 4 * a + 4 * an + d] = ours.rpn_deltas[(an * hw + p) * 4 + d];
+            }
+        }
+    }
+    let e = max_rel(&det.rpn.objectness, &logits);
+    assert!(e < 1e-4, "RPN logits differ: {e}");
+    let e = max_rel(&det.rpn.deltas, &deltas);
+    assert!(e < 1e-4, "RPN deltas differ: {e}");
+    // Final grasps: same count, same boxes, angles and scores in the same order.
+    assert!(
+        !ours.grasps.is_empty(),
+        "the random network found no grasp: a vacuous test"
+    );
+    assert_eq!(ours.grasps.len(), det.grasps.len());
+    for (g, r) in ours.grasps.iter().zip(&det.grasps) {
+        assert_eq!(g.theta_deg, r.theta_deg, "{g:?} vs {r:?}");
+        for (x, y) in [(g.x, r.x), (g.y, r.y), (g.w, r.w), (g.h, r.h)] {
+            assert!((x - y).abs() <= 1e-4 * 128.0, "{g:?} vs {r:?}");
+        }
+        assert!((g.score - r.score).abs() <= 1e-4, "{g:?} vs {r:?}");
+    }
+}
