@@ -462,6 +462,7 @@ impl Network {
         let mut xs = Vec::new();
         let mut idx_i = Vec::new();
         let mut idx_j = Vec::new();
+        let mut mask = Vec::new();
         let mut offsets = Vec::new();
         let degree = graphs
             .iter()
@@ -474,13 +475,19 @@ impl Network {
             offsets.push((base as usize, g.nodes.len()));
             for (i, p) in g.nodes.iter().enumerate() {
                 xs.extend_from_slice(p);
-                // N(i) = neighbours ∪ {i}, padded with i (repeats do not change the max).
-                let mut list: Vec<u32> = g.neighbours[i].iter().map(|&j| j as u32).collect();
-                list.push(i as u32);
-                list.resize(degree, i as u32);
-                for j in list {
+                // N(i) = neighbours ∪ {i}, each once: candle's max sends the gradient to every
+                // tied entry, so a repeated neighbour would count twice. Padding slots are masked
+                // to 0, which never beats a real entry (ReLU outputs are ≥ 0).
+                let mut list: Vec<u32> = vec![i as u32];
+                for &j in &g.neighbours[i] {
+                    if !list.contains(&(j as u32)) {
+                        list.push(j as u32);
+                    }
+                }
+                for slot in 0..degree {
                     idx_i.push(base + i as u32);
-                    idx_j.push(base + j);
+                    idx_j.push(base + list.get(slot).copied().unwrap_or(i as u32));
+                    mask.push(if slot < list.len() { 1.0f32 } else { 0.0 });
                 }
             }
             base += g.nodes.len() as u32;
@@ -490,11 +497,12 @@ impl Network {
         let x = Tensor::from_vec(xs, (n, 2), dev)?;
         let ii = Tensor::from_vec(idx_i, n * degree, dev)?;
         let jj = Tensor::from_vec(idx_j, n * degree, dev)?;
+        let mask = Tensor::from_vec(mask, (n * degree, 1), dev)?;
         let edge_conv = |x: &Tensor, name: &str| -> Result<Tensor> {
             let xi = x.index_select(&ii, 0)?;
             let xj = x.index_select(&jj, 0)?;
             let e = Tensor::cat(&[&xi, &(xj - &xi)?], 1)?;
-            let y = self.linear(&e, name)?.relu()?;
+            let y = self.linear(&e, name)?.relu()?.broadcast_mul(&mask)?;
             let hdim = y.dim(1)?;
             Ok(y.reshape((n, degree, hdim))?.max(1)?)
         };
