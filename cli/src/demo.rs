@@ -94,6 +94,9 @@ pub enum Launch {
     MultiCall(PathBuf),
 }
 
+/// One node of the demo graph: name, args, inputs, outputs, ready line, extra TOML.
+type NodeRow<'a> = (&'a str, Vec<String>, &'a str, &'a str, &'a str, &'a str);
+
 /// The demo graph as a launch file. `launch/demo.toml` is this at the defaults with binaries.
 pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String {
     let model: Vec<String> = match args.random_weights {
@@ -120,7 +123,7 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
         args.frames.to_string(),
     ]);
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
-    let nodes: Vec<(&str, Vec<String>, &str, &str, &str, &str)> = vec![
+    let nodes: Vec<NodeRow> = vec![
         (
             "camera",
             [
