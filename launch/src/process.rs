@@ -143,10 +143,19 @@ pub(crate) fn spawn<M: From<ChildMsg> + Send + 'static>(
         .process_group(0);
     #[cfg(target_os = "linux")]
     {
-        // SAFETY: the closure runs between fork and exec and only calls prctl, which is
-        // async-signal-safe; it allocates nothing and touches no locks.
+        // SAFETY: the closure runs between fork and exec and only calls prctl, signal and
+        // sigprocmask, which are async-signal-safe; it allocates nothing and touches no locks.
         unsafe {
             cmd.pre_exec(|| {
+                // A launcher started in the background (nohup, `&`, a CI runner) inherits SIGINT
+                // ignored and would pass that on: nodes must start with default dispositions and
+                // nothing blocked, so the SIGINT → SIGTERM → SIGKILL escalation means what it says.
+                for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGQUIT] {
+                    libc::signal(sig, libc::SIG_DFL);
+                }
+                let mut none: libc::sigset_t = std::mem::zeroed();
+                libc::sigemptyset(&mut none);
+                libc::sigprocmask(libc::SIG_SETMASK, &none, std::ptr::null_mut());
                 // If the launcher dies (even by SIGKILL), its nodes die too instead of lingering.
                 if libc::prctl(
                     libc::PR_SET_PDEATHSIG,
