@@ -23,10 +23,12 @@ pub struct Args {
     /// Frames to run.
     #[arg(long, default_value_t = 20)]
     pub frames: u64,
-    #[arg(long, default_value_t = 640)]
-    pub width: u32,
-    #[arg(long, default_value_t = 480)]
-    pub height: u32,
+    /// Frame width [default: the model's trained input width; 640 with --random-weights].
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Frame height [default: the model's trained input height; 480 with --random-weights].
+    #[arg(long)]
+    pub height: Option<u32>,
     /// Sketched categories, in turn.
     #[arg(
         long,
@@ -60,6 +62,33 @@ pub struct Args {
     pub service: Option<String>,
     #[arg(last = true, hide = true)]
     pub service_args: Vec<String>,
+}
+
+impl Args {
+    /// Fills the frame size from the model's `[input]` (the size it was trained at), so the
+    /// camera feeds what the network expects; random weights default to 640×480.
+    pub fn with_resolved_size(mut self) -> anyhow::Result<Self> {
+        if self.width.is_some() && self.height.is_some() {
+            return Ok(self);
+        }
+        let config = match (&self.random_weights, &self.model_config) {
+            (_, Some(path)) => Some(path.clone()),
+            (None, None) => Some(self.model.join("model.toml")),
+            (Some(_), None) => None,
+        };
+        let (w, h) = match config {
+            Some(path) => {
+                let c = sketchgrasp_model::config::ModelConfig::load(&path).with_context(|| {
+                    format!("reading the model's input size from {}", path.display())
+                })?;
+                (c.input.width as u32, c.input.height as u32)
+            }
+            None => (640, 480),
+        };
+        self.width.get_or_insert(w);
+        self.height.get_or_insert(h);
+        Ok(self)
+    }
 }
 
 /// Runs a service in this process (the multi-call form).
@@ -109,7 +138,8 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
         }
         None => vec!["--model".into(), args.model.display().to_string()],
     };
-    let (w, h) = (args.width.to_string(), args.height.to_string());
+    let w = args.width.unwrap_or(640).to_string();
+    let h = args.height.unwrap_or(480).to_string();
     let every = (args.frames / args.categories.len().max(1) as u64).max(1);
     let mut sketch_args: Vec<String> = Vec::new();
     for c in &args.categories {
@@ -400,6 +430,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(name) = &args.service {
         return run_service(name, &args.service_args);
     }
+    let args = args.with_resolved_size()?;
     if args.print_graph {
         print!("{}", graph_toml(&args, None, &Launch::Binaries));
         return Ok(());
@@ -485,7 +516,9 @@ mod tests {
     fn launch_demo_toml_is_the_default_graph() {
         let args = Wrap::try_parse_from(["demo", "--model", "../models/default"])
             .unwrap()
-            .args;
+            .args
+            .with_resolved_size()
+            .unwrap();
         let want = graph_toml(&args, None, &Launch::Binaries);
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/demo.toml");
         let have = std::fs::read_to_string(path).unwrap();

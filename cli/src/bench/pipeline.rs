@@ -41,8 +41,8 @@ pub fn run(args: Args) -> Result<()> {
     );
     let graph = demo::Args {
         frames: args.frames,
-        width: args.width,
-        height: args.height,
+        width: Some(args.width),
+        height: Some(args.height),
         categories: ["banana", "cup", "knife", "apple", "mouse"]
             .map(String::from)
             .to_vec(),
