@@ -55,6 +55,19 @@ pub struct Args {
     /// Evaluation scenes per test split at the end (0 skips the evaluation).
     #[arg(long, default_value_t = 200)]
     eval_scenes: usize,
+    /// ROI head samples per query (the paper's 512; fewer is much cheaper on a CPU).
+    #[arg(long, default_value_t = 512)]
+    roi_batch: usize,
+    /// Sketch queries trained per scene; they share one trunk pass.
+    #[arg(long, default_value_t = 2)]
+    queries_per_image: usize,
+    /// Linear learning-rate warm-up, in iterations.
+    #[arg(long, default_value_t = 500)]
+    warmup: u64,
+    /// Pretrain the sketch encoder as a category classifier for this many steps before the
+    /// detection loss (fresh runs only; 0 = end to end from the start).
+    #[arg(long, default_value_t = 0)]
+    pretrain_sketch: u64,
     /// Only evaluate the model in `--out` (no training).
     #[arg(long)]
     eval_only: bool,
@@ -106,6 +119,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         lr: args.lr,
         lr_step: args.lr_step,
         checkpoint_every: args.checkpoint_every.max(1),
+        roi_batch: args.roi_batch.max(1),
+        queries_per_image: args.queries_per_image.max(1),
+        warmup: args.warmup,
+        sketch_pretrain_steps: args.pretrain_sketch,
         ..TrainConfig::default()
     };
     let net = Network::new(&config, args.seed)?;
@@ -161,6 +178,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Data::World(w) => w,
         Data::Toy(t) => t,
     };
+    let fresh = !(args.resume && args.out.join(trainer::STATE_FILE).exists());
+    if fresh && cfg.sketch_pretrain_steps > 0 {
+        let per_class = cfg.sketch_bn_batch.div_ceil(8).max(4);
+        let pbar = ProgressBar::new(cfg.sketch_pretrain_steps);
+        let last =
+            trainer::pretrain_sketch(&net, &*source, &cfg, per_class, &mut |step, loss, acc| {
+                pbar.set_position(step);
+                pbar.set_message(format!(
+                    "sketch pretraining: loss {loss:.3} accuracy {acc:.2}"
+                ));
+                if pbar.is_hidden() && step.is_multiple_of(50) {
+                    eprintln!("sketch pretraining step {step} loss {loss:.3} accuracy {acc:.2}");
+                }
+            })?;
+        pbar.finish();
+        match last {
+            Some((loss, acc)) => eprintln!(
+                "sketch encoder pretrained: {} steps, last loss {loss:.3}, batch accuracy {acc:.2}",
+                cfg.sketch_pretrain_steps
+            ),
+            None => {
+                eprintln!("--pretrain-sketch: this data source has no labelled sketches; skipped")
+            }
+        }
+    }
     trainer::train(&net, source, &cfg, &args.out, args.resume, &mut on_step)?;
     bar.finish();
     evaluate(&net, &data, &args)

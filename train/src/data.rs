@@ -56,6 +56,17 @@ impl Sample {
 /// the same data it would have seen uninterrupted.
 pub trait DataSource {
     fn sample(&mut self, iteration: u64) -> Result<Sample>;
+
+    /// Labelled train sketches for pretraining the sketch encoder as a category classifier:
+    /// `per_class` graphs of each category with its class index, or `None` when the source has no
+    /// categories (the toy world).
+    fn sketch_batch(
+        &self,
+        _rng: &mut rand_chacha::ChaCha8Rng,
+        _per_class: usize,
+    ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+        Ok(None)
+    }
 }
 
 /// Augmentation strengths.

@@ -95,12 +95,12 @@ impl Params {
 
 /// Deterministic parameter initialisation (a tiny xorshift + Box-Muller, so seeds are stable
 /// across candle versions).
-struct Init {
+pub(crate) struct Init {
     state: u64,
 }
 
 impl Init {
-    fn new(seed: u64) -> Self {
+    pub(crate) fn new(seed: u64) -> Self {
         Self {
             state: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1,
         }
@@ -111,7 +111,7 @@ impl Init {
         self.state ^= self.state << 17;
         ((self.state >> 40) as f32 + 0.5) / (1u64 << 24) as f32
     }
-    fn normal(&mut self, n: usize, std: f32) -> Vec<f32> {
+    pub(crate) fn normal(&mut self, n: usize, std: f32) -> Vec<f32> {
         (0..n)
             .map(|_| {
                 let (u1, u2) = (self.uniform(), self.uniform());

@@ -48,6 +48,10 @@ pub struct TrainConfig {
     pub sketch_bn_batch: usize,
     pub checkpoint_every: u64,
     pub augment: Augment,
+    /// Steps of sketch-encoder pretraining (category classification of train sketches) before
+    /// the detection loss; 0 trains end to end from the start.
+    #[serde(default)]
+    pub sketch_pretrain_steps: u64,
 }
 
 impl Default for TrainConfig {
@@ -75,6 +79,7 @@ impl Default for TrainConfig {
             sketch_bn_batch: 8,
             checkpoint_every: 500,
             augment: Augment::default(),
+            sketch_pretrain_steps: 0,
         }
     }
 }
@@ -496,6 +501,81 @@ fn remember(recent: &mut Vec<SketchGraph>, sample: &Sample, cfg: &TrainConfig) {
         recent.insert(0, q.graph.clone());
     }
     recent.truncate(cfg.sketch_bn_batch);
+}
+
+/// Pretrain the sketch encoder alone: `cfg.sketch_pretrain_steps` steps of category
+/// classification (a throw-away linear classifier on Fs, cross-entropy) over batches of
+/// `per_class` train sketches of every category. A detector trained from scratch learns the
+/// sketch conditioning slowly when Fs starts out uninformative; this gives it separable Fs from
+/// step one. Returns the last step's (loss, batch accuracy), or `None` when the source has no
+/// labelled sketches.
+pub fn pretrain_sketch(
+    net: &Network,
+    source: &dyn DataSource,
+    cfg: &TrainConfig,
+    per_class: usize,
+    on_step: &mut dyn FnMut(u64, f32, f32),
+) -> Result<Option<(f32, f32)>> {
+    let dev = &net.device;
+    let c = net.config.feature_channels();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5EED_5EED);
+    let Some(first) = source.sketch_batch(&mut rng, per_class)? else {
+        return Ok(None);
+    };
+    let classes = first.iter().map(|(_, k)| *k).max().unwrap_or(0) as usize + 1;
+    let mut init = crate::net::Init::new(cfg.seed ^ 0xC1A5);
+    let w = Var::from_tensor(&Tensor::from_vec(
+        init.normal(classes * c, 0.01),
+        (classes, c),
+        dev,
+    )?)?;
+    let b = Var::zeros(classes, DType::F32, dev)?;
+    let mut vars: BTreeMap<String, Var> = net
+        .params
+        .vars
+        .iter()
+        .filter(|(k, _)| k.starts_with("sketch."))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    vars.insert("pretrain.classifier.weight".into(), w.clone());
+    vars.insert("pretrain.classifier.bias".into(), b.clone());
+    let mut sgd = Sgd::new();
+    let mut batch = Some(first);
+    let mut last = None;
+    for step in 0..cfg.sketch_pretrain_steps {
+        let items = match batch.take() {
+            Some(items) => items,
+            None => source
+                .sketch_batch(&mut rng, per_class)?
+                .unwrap_or_default(),
+        };
+        let graphs: Vec<&SketchGraph> = items.iter().map(|(g, _)| g).collect();
+        let labels: Vec<u32> = items.iter().map(|(_, k)| *k).collect();
+        let fs = net.sketch(&graphs, true)?;
+        let logits = fs
+            .matmul(&w.as_tensor().t()?)?
+            .broadcast_add(b.as_tensor())?;
+        let target = Tensor::from_vec(labels.clone(), labels.len(), dev)?;
+        let loss = candle_nn::loss::cross_entropy(&logits, &target)?;
+        let pred: Vec<u32> = logits.argmax(1)?.to_vec1()?;
+        let correct = pred.iter().zip(&labels).filter(|(p, l)| p == l).count();
+        let accuracy = correct as f32 / labels.len().max(1) as f32;
+        let value = loss.to_scalar::<f32>()?;
+        if !value.is_finite() {
+            return Err(TrainError::Diverged {
+                iteration: 0,
+                loss: value,
+                parts: format!("sketch pretraining step {step}"),
+                last_good: 0,
+                dir: String::new(),
+            });
+        }
+        let grads = loss.backward()?;
+        sgd.step(&vars, &grads, cfg, cfg.lr * 5.0)?;
+        on_step(step + 1, value, accuracy);
+        last = Some((value, accuracy));
+    }
+    Ok(last)
 }
 
 /// Train `net` on `source` for `cfg.iterations` iterations, resuming from `out`'s checkpoint when

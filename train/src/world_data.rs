@@ -144,4 +144,23 @@ impl DataSource for WorldSource {
             "16 scenes in a row at iteration {iteration} have no graspable object"
         )))
     }
+
+    fn sketch_batch(
+        &self,
+        rng: &mut ChaCha8Rng,
+        per_class: usize,
+    ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+        let mut out = Vec::with_capacity(per_class * Category::ALL.len());
+        for c in Category::ALL {
+            for _ in 0..per_class {
+                let idx = match self.sketches_per_class {
+                    Some(k) => rng.random_range(0..k.max(1)),
+                    None => rng.random_range(0..1u64 << 40),
+                };
+                let g = sketch_graph(c, SketchSplit::Train, idx, &self.preprocess)?;
+                out.push((g, c.index() as u32));
+            }
+        }
+        Ok(Some(out))
+    }
 }

@@ -258,3 +258,86 @@ fn gradients_match_finite_differences() {
     }
     assert_eq!(bad, 0);
 }
+
+/// Two sketch classes a GCN separates easily: horizontal and vertical strokes, jittered.
+struct LineSketches;
+
+impl DataSource for LineSketches {
+    fn sample(&mut self, _iteration: u64) -> sketchgrasp_train::error::Result<Sample> {
+        unreachable!("pretraining only asks for sketches")
+    }
+
+    fn sketch_batch(
+        &self,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        per_class: usize,
+    ) -> sketchgrasp_train::error::Result<Option<Vec<(sketchgrasp_train::graph::SketchGraph, u32)>>>
+    {
+        use rand::Rng;
+        let mut out = Vec::new();
+        for class in 0..2u32 {
+            for _ in 0..per_class {
+                let off: f32 = rng.random_range(0.1..0.9);
+                let nodes: Vec<[f32; 2]> = (0..6)
+                    .map(|i| {
+                        let t = i as f32 / 5.0;
+                        if class == 0 {
+                            [t, off]
+                        } else {
+                            [off, t]
+                        }
+                    })
+                    .collect();
+                let neighbours = (0..6usize)
+                    .map(|i| {
+                        [i.checked_sub(1), (i + 1 < 6).then_some(i + 1)]
+                            .into_iter()
+                            .flatten()
+                            .collect()
+                    })
+                    .collect();
+                out.push((
+                    sketchgrasp_train::graph::SketchGraph::from_parts(nodes, neighbours)?,
+                    class,
+                ));
+            }
+        }
+        Ok(Some(out))
+    }
+}
+
+#[test]
+fn sketch_pretraining_separates_classes_and_touches_only_the_sketch_encoder() {
+    let net = Network::new(&tiny_config(), 4).unwrap();
+    let before = net.params.export();
+    let cfg = TrainConfig {
+        sketch_pretrain_steps: 60,
+        ..tiny_train(0)
+    };
+    let mut accuracies = Vec::new();
+    let last = trainer::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, _, acc| {
+        accuracies.push(acc)
+    })
+    .unwrap()
+    .expect("labelled sketches");
+    assert_eq!(accuracies.len(), 60);
+    assert_eq!(last.1, 1.0, "final batch accuracy {accuracies:?}");
+    let after = net.params.export();
+    for (name, t) in before.iter().filter(|(n, _)| !n.starts_with("sketch.")) {
+        let diff: f32 = (t - &after[name])
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert_eq!(diff, 0.0, "{name} changed during sketch pretraining");
+    }
+    assert!(
+        trainer::pretrain_sketch(&net, &toy(), &cfg, 8, &mut |_, _, _| {})
+            .unwrap()
+            .is_none(),
+        "the toy world has no labelled sketches"
+    );
+}
