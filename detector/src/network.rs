@@ -19,7 +19,9 @@ use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_model::{
     normalize_imagenet_rgb8, save_named, NamedTensor, Tensor, TensorView, Trunk, Weights,
 };
-use sketchgrasp_sketch::{preprocess, GraphSketchEncoder, PreprocessConfig, Sketch, StrokeGraph};
+use sketchgrasp_sketch::{
+    preprocess, GraphSketchEncoder, ImageSketchEncoder, PreprocessConfig, Sketch, StrokeGraph,
+};
 use std::path::Path;
 
 /// File names inside a model directory.
@@ -31,19 +33,63 @@ pub const WEIGHTS_FILE: &str = "model.safetensors";
 pub struct Network {
     cfg: ModelConfig,
     trunk: Trunk,
-    sketch: GraphSketchEncoder,
+    sketch: SketchEncoder,
     head: GraspHead,
     par: Par,
 }
 
+/// The config's `sketch.kind`: the EdgeConv GCN over the stroke graph, or the paper's image
+/// variant (rasterised strokes through a CNN trunk).
+#[derive(Debug)]
+pub enum SketchEncoder {
+    Graph(GraphSketchEncoder),
+    Image(ImageSketchEncoder),
+}
+
+impl SketchEncoder {
+    fn new(cfg: &ModelConfig, weights: &mut Weights) -> Result<Self, DetectorError> {
+        let c = cfg.feature_channels();
+        Ok(match cfg.sketch.kind {
+            SketchEncoderKind::Graph => {
+                Self::Graph(GraphSketchEncoder::new(&cfg.sketch, c, weights)?)
+            }
+            SketchEncoderKind::Image => {
+                Self::Image(ImageSketchEncoder::new(&cfg.sketch, c, weights)?)
+            }
+        })
+    }
+
+    fn random_tensors(cfg: &ModelConfig, seed: u64) -> Result<Vec<NamedTensor>, DetectorError> {
+        let c = cfg.feature_channels();
+        Ok(match cfg.sketch.kind {
+            SketchEncoderKind::Graph => {
+                GraphSketchEncoder::random_tensors(cfg.sketch.hidden, c, seed)
+            }
+            SketchEncoderKind::Image => ImageSketchEncoder::random_tensors(&cfg.sketch, c, seed)?,
+        })
+    }
+
+    fn with_parallelism(self, par: Par) -> Self {
+        match self {
+            Self::Graph(e) => Self::Graph(e.with_parallelism(par)),
+            Self::Image(e) => Self::Image(e.with_parallelism(par)),
+        }
+    }
+
+    fn encode(&self, graph: &StrokeGraph) -> Result<Vec<f32>, DetectorError> {
+        match self {
+            Self::Graph(e) => e
+                .encode(graph)
+                .map_err(|e| DetectorError::Sketch(e.to_string())),
+            Self::Image(e) => e
+                .encode(graph)
+                .map_err(|e| DetectorError::Sketch(e.to_string())),
+        }
+    }
+}
+
 fn check_supported(cfg: &ModelConfig) -> Result<(), DetectorError> {
     cfg.validate()?;
-    if cfg.sketch.kind != SketchEncoderKind::Graph {
-        return Err(DetectorError::Unsupported {
-            what: "sketch.kind = image".into(),
-            why: "the runtime has only the graph sketch encoder".into(),
-        });
-    }
     Ok(())
 }
 
@@ -59,7 +105,7 @@ impl Network {
     pub fn from_weights(cfg: &ModelConfig, mut weights: Weights) -> Result<Self, DetectorError> {
         check_supported(cfg)?;
         let trunk = Trunk::new(&cfg.trunk, &mut weights, "")?;
-        let sketch = GraphSketchEncoder::new(&cfg.sketch, cfg.feature_channels(), &mut weights)?;
+        let sketch = SketchEncoder::new(cfg, &mut weights)?;
         let head = GraspHead::new(cfg, &mut weights)?;
         weights.finish()?;
         let par = Par::rayon(0);
@@ -76,12 +122,7 @@ impl Network {
     pub fn random_tensors(cfg: &ModelConfig, seed: u64) -> Result<Vec<NamedTensor>, DetectorError> {
         check_supported(cfg)?;
         let mut t = Trunk::random_weights(&cfg.trunk, seed);
-        let c = cfg.feature_channels();
-        t.extend(GraphSketchEncoder::random_tensors(
-            cfg.sketch.hidden,
-            c,
-            seed ^ 0x5eed_0001,
-        ));
+        t.extend(SketchEncoder::random_tensors(cfg, seed ^ 0x5eed_0001)?);
         t.extend(random_head_tensors(cfg, seed ^ 0x5eed_0002)?);
         Ok(t)
     }
@@ -166,9 +207,11 @@ impl Network {
 
     /// A stroke graph → Fs.
     pub fn encode_graph(&self, graph: &StrokeGraph) -> Result<Vec<f32>, DetectorError> {
-        self.sketch
-            .encode(graph)
-            .map_err(|e| DetectorError::Sketch(e.to_string()))
+        self.sketch.encode(graph)
+    }
+
+    pub fn sketch_encoder(&self) -> &SketchEncoder {
+        &self.sketch
     }
 
     /// Once per sketch: see [`GraspHead::fold_query`].
