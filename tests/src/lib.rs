@@ -1,1 +1,366 @@
-//! Helpers for the multi-process end-to-end tests live here; the tests are in tests/.
+//! Helpers for the multi-process end-to-end tests (the tests are in tests/): spawning services
+//! directly ([`Services`]), or a graph file run by the real launcher in its own process
+//! ([`Launched`]), and waiting for outcomes with a watchdog deadline, never on fixed sleeps.
+//!
+//! The service executable is the `sketchgrasp-e2e-node` multi-call binary; tests pass its path
+//! (`env!("CARGO_BIN_EXE_sketchgrasp-e2e-node")`, which only integration tests can see).
+
+use std::io::BufRead;
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::time::{Duration, Instant};
+
+use sketchgrasp_ipc_types::{GraspOutcome, Header};
+use sketchgrasp_service_runtime::{Flow, Input, Runtime, Wake};
+
+/// The tiny architecture the tests run with random weights.
+pub const TINY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/tiny-model.toml");
+
+/// Model flags of the encoders and the detector: the tiny fixture with random weights.
+pub fn model_args() -> Vec<String> {
+    ["--random-weights", "7", "--model-config", TINY]
+        .map(String::from)
+        .to_vec()
+}
+
+/// Small frames keep the tests fast.
+pub const WIDTH: u32 = 160;
+pub const HEIGHT: u32 = 128;
+
+/// Forwards every line of `r` (echoed to stderr, so a failing test shows it) into `tx`.
+fn forward_lines(r: impl std::io::Read + Send + 'static, tx: Sender<String>) {
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(r).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            let _ = tx.send(line);
+        }
+    });
+}
+
+/// Services spawned directly by the test, one process each; stderr lines go to one channel.
+pub struct Services {
+    node: String,
+    prefix: String,
+    children: Vec<(String, Child)>,
+    tx: Sender<String>,
+    /// Every stderr line of every service.
+    pub lines: Receiver<String>,
+}
+
+impl Services {
+    pub fn new(node: &str, prefix: &str) -> Self {
+        let (tx, lines) = mpsc::channel();
+        Services {
+            node: node.to_string(),
+            prefix: prefix.to_string(),
+            children: vec![],
+            tx,
+            lines,
+        }
+    }
+
+    pub fn spawn(&mut self, service: &str, args: &[&str]) {
+        let mut child = Command::new(&self.node)
+            .arg(service)
+            .args(["--prefix", &self.prefix])
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn a service");
+        forward_lines(child.stderr.take().expect("piped"), self.tx.clone());
+        self.children.push((service.to_string(), child));
+    }
+
+    /// Waits until `n` more stderr lines contain `needle`.
+    pub fn wait_lines(&self, needle: &str, n: usize, timeout: Duration) {
+        let mut seen = 0;
+        while seen < n {
+            let line = self
+                .lines
+                .recv_timeout(timeout)
+                .unwrap_or_else(|_| panic!("watchdog: {seen} of {n} lines with {needle:?}"));
+            seen += line.contains(needle) as usize;
+        }
+    }
+
+    /// SIGINT to all, then waits; returns each service's name, stdout and whether it exited 0.
+    pub fn shutdown(mut self) -> Vec<(String, String, bool)> {
+        for (_, c) in &self.children {
+            // SAFETY: kill(2) with a pid we spawned and still own (not yet waited on).
+            unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
+        }
+        self.children
+            .drain(..)
+            .map(|(n, c)| {
+                let out = c.wait_with_output().expect("wait for a service");
+                (
+                    n,
+                    String::from_utf8_lossy(&out.stdout).into_owned(),
+                    out.status.success(),
+                )
+            })
+            .collect()
+    }
+}
+
+impl Drop for Services {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// A TOML basic string.
+fn quote(s: &str) -> String {
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+}
+
+/// The pipeline as a launch graph file: every stage of the e2e node binary, `on-failure`
+/// restarts, ready on each service's "ready" line, and the sketch source (with
+/// `sketch_source_args`) started last, once the rest is ready. `clean_stale_shm = false` leaves
+/// dead nodes' iceoryx2 resources to the nodes themselves.
+pub fn pipeline_graph(
+    node: &str,
+    prefix: &str,
+    sketch_source_args: &[String],
+    clean_stale_shm: bool,
+) -> String {
+    let (w, h) = (WIDTH.to_string(), HEIGHT.to_string());
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let stages: [(&str, Vec<String>, &str, &str); 6] = [
+        (
+            "camera",
+            s(&["--width", &w, "--height", &h, "--lockstep"]),
+            "\"sketch/query\"",
+            "\"camera/frame\"",
+        ),
+        (
+            "sketch-encoder",
+            model_args(),
+            "\"sketch/query\"",
+            "\"sketch/features\"",
+        ),
+        (
+            "image-encoder",
+            [model_args(), s(&["--max-width", &w, "--max-height", &h])].concat(),
+            "\"camera/frame\"",
+            "\"image/features\"",
+        ),
+        (
+            "grasp-detector",
+            model_args(),
+            "\"image/features\", \"sketch/features\"",
+            "\"grasp/detections\"",
+        ),
+        (
+            "grasp-executor",
+            vec![],
+            "\"grasp/detections\", \"camera/frame\"",
+            "\"grasp/command\", \"grasp/outcome\"",
+        ),
+        (
+            "sketch-source",
+            sketch_source_args.to_vec(),
+            "\"grasp/outcome\"",
+            "\"sketch/query\"",
+        ),
+    ];
+    let mut out = format!(
+        "[graph]\nname = \"e2e\"\nprefix = {}\nsigint_grace_s = 10.0\nsigterm_grace_s = 3.0\nclean_stale_shm = {clean_stale_shm}\n",
+        quote(prefix)
+    );
+    for (name, args, inputs, outputs) in stages {
+        let argv: Vec<String> = [s(&[name, "--prefix", "{prefix}", "--name", "{node}"]), args]
+            .concat()
+            .iter()
+            .map(|a| quote(a))
+            .collect();
+        let policy = if name == "sketch-source" {
+            "restart = \"never\"\nafter = [\"camera\", \"sketch-encoder\", \"image-encoder\", \"grasp-detector\", \"grasp-executor\"]\n"
+        } else {
+            "restart = \"on-failure\"\nrestart_delay_s = 0.2\nmax_restarts = 3\nrestart_window_s = 60.0\n"
+        };
+        out += &format!(
+            "\n[[node]]\nname = \"{name}\"\nexecutable = {}\nargs = [{}]\n{policy}inputs = [{inputs}]\noutputs = [{outputs}]\nready = {{ log_line = \"{name} ready\", timeout_s = 120.0 }}\n",
+            quote(node),
+            argv.join(", "),
+        );
+    }
+    out
+}
+
+/// The launcher (`sketchgrasp-e2e-node launch FILE`, the same code path as
+/// `sketchgrasp launch FILE`) in its own process, so that SIGINT reaches it and not the test.
+/// Its stderr (lifecycle events `[launch] ...` and the nodes' `[node] ...` lines) goes to
+/// [`Launched::lines`]. Dropping it SIGKILLs the launcher; its nodes die with it
+/// (`PR_SET_PDEATHSIG`).
+pub struct Launched {
+    child: Option<Child>,
+    /// Every line the launcher printed (stdout and stderr).
+    pub lines: Receiver<String>,
+    /// Every line consumed so far by the `wait_*` methods, for failure messages and checks.
+    pub log: Vec<String>,
+}
+
+impl Launched {
+    pub fn start(node: &str, graph_file: &Path) -> Self {
+        let mut child = Command::new(node)
+            .arg("launch")
+            .arg(graph_file)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn the launcher");
+        let (tx, lines) = mpsc::channel();
+        forward_lines(child.stdout.take().expect("piped"), tx.clone());
+        forward_lines(child.stderr.take().expect("piped"), tx);
+        Launched {
+            child: Some(child),
+            lines,
+            log: vec![],
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().expect("running").id()
+    }
+
+    /// Waits for a line for which `pred` holds and returns it; panics after `timeout`.
+    pub fn wait_line(&mut self, timeout: Duration, mut pred: impl FnMut(&str) -> bool) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.log.push(line.clone());
+                    if pred(&line) {
+                        return line;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => panic!("watchdog: no such line in {timeout:?}"),
+                Err(RecvTimeoutError::Disconnected) => panic!("the launcher's output ended"),
+            }
+        }
+    }
+
+    /// Takes the lines that arrived so far into [`Launched::log`], without waiting.
+    pub fn drain(&mut self) {
+        while let Ok(line) = self.lines.try_recv() {
+            self.log.push(line);
+        }
+    }
+
+    /// The pid in the launcher's `[launch] NODE: started, pid N` line.
+    pub fn parse_started_pid(line: &str) -> Option<u32> {
+        let rest = line.split(": started, pid ").nth(1)?;
+        rest.split(|c: char| !c.is_ascii_digit())
+            .next()?
+            .parse()
+            .ok()
+    }
+
+    /// SIGINT to the launcher (as Ctrl-C would), then waits for it to exit; SIGKILLs it when
+    /// it takes longer than `timeout`.
+    pub fn interrupt(&mut self, timeout: Duration) -> ExitStatus {
+        let mut child = self.child.take().expect("running");
+        let pid = child.id() as i32;
+        // SAFETY: kill(2) with a pid we spawned and have not waited on yet.
+        unsafe { libc::kill(pid, libc::SIGINT) };
+        let (done, watchdog) = mpsc::channel::<()>();
+        let guard = std::thread::spawn(move || {
+            if watchdog.recv_timeout(timeout) == Err(RecvTimeoutError::Timeout) {
+                // SAFETY: as above; the parent has not reaped it, so the pid is still ours.
+                unsafe { libc::kill(pid, libc::SIGKILL) };
+                return true;
+            }
+            false
+        });
+        let status = child.wait().expect("wait for the launcher");
+        let _ = done.send(());
+        let killed = guard.join().unwrap_or(true);
+        assert!(
+            !killed,
+            "watchdog: the launcher did not exit within {timeout:?} of SIGINT"
+        );
+        self.drain_until_closed();
+        status
+    }
+
+    /// After the launcher exited: its last lines (the output threads end with the pipes).
+    fn drain_until_closed(&mut self) {
+        while let Ok(line) = self.lines.recv_timeout(Duration::from_secs(5)) {
+            self.log.push(line);
+        }
+    }
+}
+
+impl Drop for Launched {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Drains `outcomes` into `f` until `f` returns true (then `Ok`), or no outcome came for
+/// `watchdog` (then `Err` with a message).
+pub fn wait_outcomes(
+    rt: &Runtime,
+    outcomes: &Input<GraspOutcome>,
+    watchdog: Duration,
+    mut f: impl FnMut(&Header) -> bool,
+) -> Result<(), String> {
+    let mut done = false;
+    let mut timed_out = false;
+    rt.run(&[outcomes.wait_with_deadline(watchdog)], None, |w| {
+        match w {
+            Wake::Input(_) => {
+                while let Ok(Some(s)) = outcomes.subscriber.receive() {
+                    done |= f(s.user_header());
+                }
+            }
+            Wake::Deadline(_) => {
+                timed_out = true;
+                return Flow::Stop;
+            }
+            _ => {}
+        }
+        if done {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        }
+    })
+    .map_err(|e| format!("{e:?}"))?;
+    if timed_out {
+        return Err(format!("watchdog: no outcome for {watchdog:?}"));
+    }
+    if !done {
+        return Err("interrupted".into());
+    }
+    Ok(())
+}
+
+/// A scratch directory with a unique name, removed on drop.
+pub struct Scratch(pub std::path::PathBuf);
+
+impl Scratch {
+    pub fn new(tag: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("{tag}{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("create a scratch dir");
+        Scratch(dir)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}

@@ -6,13 +6,21 @@
 //! next sketch after every N frames: a new query id, which the encoder and detector pick up
 //! while the pipeline runs.
 //!
+//! `--watch FILE[#INDEX]`: a live query instead of a schedule. The file (QuickDraw ndjson or
+//! stroke JSON) is loaded at start; while running, its size, mtime and inode are checked every
+//! `--watch-interval-ms` on the WaitSet loop's interval tick (no busy polling, no inotify). When
+//! they change, the new sketch becomes the next query (a new query id) and the switch is
+//! logged; a file that does not load is logged and the previous query stays. With
+//! `--lockstep` the new query rides on the next triggered frame; otherwise it is published at
+//! once.
+//!
 //! `--lockstep`: the source paces the closed loop. It sends the query for frame 0, and after the
 //! outcome of frame `s` arrives (or `--frame-timeout-ms` passes without one, e.g. while a
 //! crashed stage restarts) the query for frame `s + 1`; the camera captures one frame per query
 //! message. After `--frames` frames it stops triggering and idles until SIGINT/SIGTERM.
 
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
 use anyhow::{bail, Context};
 use sketchgrasp_ipc_types::{names, Category, GraspOutcome, Header, SketchQuery, Stage};
@@ -26,8 +34,16 @@ pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
     /// A sketch: `PATH[#INDEX]` or `builtin:CATEGORY[:SPLIT[:INDEX]]`; repeat for a schedule.
-    #[arg(long = "sketch", required = true)]
+    #[arg(long = "sketch", required_unless_present = "watch")]
     pub sketches: Vec<String>,
+    /// Live query: a sketch file (`PATH[#INDEX]`, QuickDraw ndjson or stroke JSON). When it
+    /// changes (size, mtime, inode), it is published as a new query; a bad file is logged and
+    /// the previous query stays.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["sketches", "every"])]
+    pub watch: Option<String>,
+    /// How often --watch checks the file.
+    #[arg(long, default_value_t = 250, value_name = "MS")]
+    pub watch_interval_ms: u64,
     /// Switch to the next sketch after this many frames (0: keep the first).
     #[arg(long, default_value_t = 0)]
     pub every: u64,
@@ -76,14 +92,7 @@ pub fn load_spec(spec: &str) -> anyhow::Result<LoadedSketch> {
             strokes,
         });
     }
-    let (path, index) = match spec.rsplit_once('#') {
-        Some((p, i)) => (
-            p,
-            i.parse::<usize>()
-                .with_context(|| format!("sketch {spec:?}: index {i:?} is not a number"))?,
-        ),
-        None => (spec, 0),
-    };
+    let (path, index) = file_spec(spec)?;
     let sketch = sketchgrasp_sketch::load_one(
         &PathBuf::from(path),
         sketchgrasp_sketch::Format::Auto,
@@ -97,6 +106,93 @@ pub fn load_spec(spec: &str) -> anyhow::Result<LoadedSketch> {
     })
 }
 
+/// `PATH[#INDEX]` split into the path and the index.
+fn file_spec(spec: &str) -> anyhow::Result<(&str, usize)> {
+    Ok(match spec.rsplit_once('#') {
+        Some((p, i)) => (
+            p,
+            i.parse::<usize>()
+                .with_context(|| format!("sketch {spec:?}: index {i:?} is not a number"))?,
+        ),
+        None => (spec, 0),
+    })
+}
+
+/// What identifies one version of a file without reading it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct FileStamp {
+    len: u64,
+    mtime: Option<SystemTime>,
+    ino: u64,
+}
+
+fn stamp(path: &std::path::Path) -> Option<FileStamp> {
+    use std::os::unix::fs::MetadataExt;
+    let m = std::fs::metadata(path).ok()?;
+    Some(FileStamp {
+        len: m.len(),
+        mtime: m.modified().ok(),
+        ino: m.ino(),
+    })
+}
+
+/// A sketch file watched for changes (`--watch`): [`WatchedSketch::poll`] only stats the file
+/// and reads it only when its size, mtime or inode changed.
+#[derive(Debug)]
+pub struct WatchedSketch {
+    spec: String,
+    path: PathBuf,
+    /// The version last loaded (or last found bad, so that it is reported once).
+    seen: Option<FileStamp>,
+}
+
+impl WatchedSketch {
+    /// Loads `spec` (`PATH[#INDEX]`) now; fails when it does not load.
+    pub fn open(spec: &str) -> anyhow::Result<(Self, LoadedSketch)> {
+        let (path, _) = file_spec(spec)?;
+        let path = PathBuf::from(path);
+        let before = stamp(&path);
+        let sketch = load_spec(spec)?;
+        let mut w = WatchedSketch {
+            spec: spec.to_string(),
+            path,
+            seen: None,
+        };
+        // A write racing the first read shows up as a change at the first poll.
+        if stamp(&w.path) == before {
+            w.seen = before;
+        }
+        Ok((w, sketch))
+    }
+
+    pub fn path(&self) -> &std::path::Path {
+        &self.path
+    }
+
+    /// `None` while the file is unchanged (or mid-write); once per new version, the sketch it
+    /// holds or why it does not load.
+    pub fn poll(&mut self) -> Option<anyhow::Result<LoadedSketch>> {
+        let before = stamp(&self.path);
+        if before == self.seen {
+            return None;
+        }
+        let Some(before_stamp) = before else {
+            self.seen = None;
+            return Some(Err(anyhow::anyhow!(
+                "sketch {:?}: the file is gone",
+                self.spec
+            )));
+        };
+        let loaded = load_spec(&self.spec);
+        // Changed while being read: a writer is still at it; look again at the next poll.
+        if stamp(&self.path) != Some(before_stamp) {
+            return None;
+        }
+        self.seen = Some(before_stamp);
+        Some(loaded)
+    }
+}
+
 fn to_query(query_id: u64, s: &LoadedSketch) -> anyhow::Result<SketchQuery> {
     let category = Category::new(&s.category)
         .with_context(|| format!("sketch {:?}: category name too long", s.spec))?;
@@ -105,11 +201,19 @@ fn to_query(query_id: u64, s: &LoadedSketch) -> anyhow::Result<SketchQuery> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let sketches = args
-        .sketches
-        .iter()
-        .map(|s| load_spec(s))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut watched = None;
+    let sketches = match &args.watch {
+        Some(spec) => {
+            let (w, sketch) = WatchedSketch::open(spec)?;
+            watched = Some(w);
+            vec![sketch]
+        }
+        None => args
+            .sketches
+            .iter()
+            .map(|s| load_spec(s))
+            .collect::<anyhow::Result<Vec<_>>>()?,
+    };
     if sketches.is_empty() {
         bail!("no sketch given");
     }
@@ -128,10 +232,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let round = seq.checked_div(args.every).unwrap_or(0);
         (round + 1, (round % queries.len() as u64) as usize)
     };
-    let send = |seq: u64| -> anyhow::Result<()> {
-        let (query_id, i) = schedule(seq);
-        let mut q = queries[i];
-        q.query_id = query_id;
+    // --watch: the live query replaces the schedule; its id grows with every file change.
+    let mut live: Option<SketchQuery> = watched.as_ref().map(|_| queries[0]);
+    let send = |seq: u64, live: Option<&SketchQuery>| -> anyhow::Result<()> {
+        let q = match live {
+            Some(q) => *q,
+            None => {
+                let (query_id, i) = schedule(seq);
+                let mut q = queries[i];
+                q.query_id = query_id;
+                q
+            }
+        };
+        let query_id = q.query_id;
         let mut sample = out.publisher.loan_uninit()?;
         let h: &mut Header = sample.user_header_mut();
         *h = Header {
@@ -149,13 +262,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Ok(())
     };
 
-    send(0)?;
-    log!(
-        NAME,
-        "sketch-source ready ({} sketch(es), first {:?})",
-        sketches.len(),
-        sketches[0].category
-    );
+    send(0, live.as_ref())?;
+    match &watched {
+        Some(w) => log!(
+            NAME,
+            "sketch-source ready (watching {}, query 1 {:?})",
+            w.path().display(),
+            sketches[0].category
+        ),
+        None => log!(
+            NAME,
+            "sketch-source ready ({} sketch(es), first {:?})",
+            sketches.len(),
+            sketches[0].category
+        ),
+    }
     // Lock-step: the last frame triggered; the next trigger waits for its outcome.
     let mut triggered = 0u64;
     let mut seen_frames = 0u64;
@@ -166,9 +287,45 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         outcomes.wait()
     };
     let more = |next: u64| args.frames == 0 || next < args.frames;
-    rt.run(&[attach], None, |wake| {
+    let tick = watched
+        .as_ref()
+        .map(|_| Duration::from_millis(args.watch_interval_ms.max(1)));
+    rt.run(&[attach], tick, |wake| {
         let mut trigger = None;
         match wake {
+            Wake::Tick => {
+                let (Some(w), Some(current)) = (watched.as_mut(), live.as_mut()) else {
+                    return Flow::Continue;
+                };
+                let next_id = current.query_id + 1;
+                match w
+                    .poll()
+                    .map(|r| r.and_then(|s| Ok((to_query(next_id, &s)?, s))))
+                {
+                    None => {}
+                    Some(Ok((q, s))) => {
+                        log!(
+                            NAME,
+                            "query {next_id}: {:?} from {} (the file changed; was query {} {:?})",
+                            s.category,
+                            w.path().display(),
+                            current.query_id,
+                            current.category.as_str()
+                        );
+                        *current = q;
+                        // Lock-step: the next triggered frame carries it; free-running: now.
+                        if !args.lockstep {
+                            trigger = Some(seen_frames);
+                        }
+                    }
+                    Some(Err(e)) => log!(
+                        NAME,
+                        "{e:#}; keeping query {} {:?}",
+                        current.query_id,
+                        current.category.as_str()
+                    ),
+                }
+            }
             Wake::Input(_) => loop {
                 match outcomes.subscriber.receive() {
                     Ok(Some(s)) => {
@@ -209,11 +366,88 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if args.lockstep {
                 triggered = seq;
             }
-            if let Err(e) = send(seq) {
+            if let Err(e) = send(seq, live.as_ref()) {
                 log!(NAME, "publishing the query for frame {seq} failed: {e:#}");
             }
         }
         Flow::Continue
     })?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// A scratch directory unique to this test process and test.
+    fn scratch(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("sg-sketch-source-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn stroke_json(word: &str, points: usize) -> String {
+        let pts: Vec<String> = (0..points).map(|i| format!("[{i}, {}]", i * 2)).collect();
+        format!(
+            "{{\"word\": \"{word}\", \"strokes\": [[{}]]}}\n",
+            pts.join(", ")
+        )
+    }
+
+    #[test]
+    fn a_watched_file_reloads_on_change_and_reports_a_bad_version_once() {
+        let dir = scratch("reload");
+        let file = dir.join("target.json");
+        std::fs::write(&file, stroke_json("banana", 5)).unwrap();
+        let spec = file.display().to_string();
+        let (mut w, first) = WatchedSketch::open(&spec).unwrap();
+        assert_eq!(first.category, "banana");
+        assert!(w.poll().is_none(), "unchanged");
+
+        std::fs::write(&file, stroke_json("cup", 9)).unwrap();
+        let s = w.poll().expect("a change").unwrap();
+        assert_eq!((s.category.as_str(), s.strokes[0].len()), ("cup", 9));
+        assert!(w.poll().is_none(), "reported once");
+
+        std::fs::write(&file, "{ not a sketch").unwrap();
+        assert!(w.poll().expect("a change").is_err());
+        assert!(w.poll().is_none(), "a bad version is reported once");
+
+        // Replaced by rename (what editors do): a new inode, whatever the size.
+        let tmp = dir.join("next.json");
+        std::fs::write(&tmp, stroke_json("knife", 4)).unwrap();
+        std::fs::rename(&tmp, &file).unwrap();
+        assert_eq!(w.poll().expect("a change").unwrap().category, "knife");
+
+        std::fs::remove_file(&file).unwrap();
+        assert!(w.poll().expect("gone").is_err());
+        assert!(w.poll().is_none());
+        std::fs::write(&file, stroke_json("apple", 6)).unwrap();
+        assert_eq!(w.poll().expect("back").unwrap().category, "apple");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_watched_file_must_load_at_start() {
+        let dir = scratch("start");
+        let file = dir.join("bad.json");
+        std::fs::write(&file, "nothing").unwrap();
+        assert!(WatchedSketch::open(&file.display().to_string()).is_err());
+        assert!(WatchedSketch::open(&dir.join("missing.json").display().to_string()).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn watch_replaces_the_schedule() {
+        let base = ["sketchgrasp-sketch-source", "--prefix", "p_"];
+        let parse = |extra: &[&str]| Args::try_parse_from(base.iter().chain(extra));
+        assert!(parse(&["--watch", "a.json"]).is_ok());
+        assert!(parse(&["--sketch", "builtin:cup"]).is_ok());
+        assert!(parse(&[]).is_err(), "a sketch or --watch is required");
+        assert!(parse(&["--watch", "a.json", "--sketch", "builtin:cup"]).is_err());
+        assert!(parse(&["--watch", "a.json", "--every", "3"]).is_err());
+    }
 }
