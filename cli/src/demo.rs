@@ -8,21 +8,30 @@
 //! (lock-step); the demo subscribes to `grasp/outcome`, prints each frame, then a latency table
 //! from the header stamps (HDR histograms) and the hit rate, shuts the graph down and checks
 //! that no shared-memory file of the run is left.
+//!
+//! `--replay FILE.mcap` runs the same graph without camera and sketch source: this process
+//! republishes the recording's frames and queries into their services at max speed (one frame in
+//! flight, nothing dropped), so downstream services cannot tell replay from live. `--record
+//! FILE.mcap` adds the recorder to the graph.
 
-use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::Parser;
-use sketchgrasp_ipc_types::{names, outcome_status, GraspOutcome, Header, Stage};
+use sketchgrasp_ipc_types::{frame_source, names, outcome_status, GraspOutcome, Header, Stage};
+use sketchgrasp_recorder::replayer::{ReplayOptions, Replayer};
+use sketchgrasp_recording::reader::{Health, Recording};
+use sketchgrasp_recording::replay::{self, Item, Timed};
 use sketchgrasp_service_runtime::{Flow, Runtime, Wake};
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct Args {
-    /// Frames to run.
-    #[arg(long, default_value_t = 20)]
-    pub frames: u64,
+    /// Frames to run [default: 20; with --replay: every recorded frame].
+    #[arg(long)]
+    pub frames: Option<u64>,
     /// Frame width [default: the model's trained input width; 640 with --random-weights].
     #[arg(long)]
     pub width: Option<u32>,
@@ -54,6 +63,13 @@ pub struct Args {
     /// Give up when no outcome arrives for this long.
     #[arg(long, default_value_t = 120)]
     pub timeout_s: u64,
+    /// Run the graph on this recording's camera frames and sketch queries instead of the camera
+    /// and sketch source (frame size and sketches come from the file).
+    #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["width", "height", "seed", "categories", "print_graph"])]
+    pub replay: Option<PathBuf>,
+    /// Also record the run (frames, queries, detections, commands, outcomes) to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// Print the graph file for the service binaries (what `launch/demo.toml` holds) and exit.
     #[arg(long)]
     pub print_graph: bool,
@@ -64,11 +80,23 @@ pub struct Args {
     pub service_args: Vec<String>,
 }
 
+/// Frames a live demo runs when `--frames` is not given.
+pub const DEFAULT_FRAMES: u64 = 20;
+
+/// What the recorder records with `--record`: everything but the feature tensors.
+const RECORDED: &str = "camera/frame,sketch/query,grasp/detections,grasp/command,grasp/outcome";
+
 impl Args {
+    /// `--frames`, or its live default.
+    pub fn frame_count(&self) -> u64 {
+        self.frames.unwrap_or(DEFAULT_FRAMES)
+    }
+
     /// Fills the frame size from the model's `[input]` (the size it was trained at), so the
     /// camera feeds what the network expects; random weights default to 640×480.
     pub fn with_resolved_size(mut self) -> anyhow::Result<Self> {
-        if self.width.is_some() && self.height.is_some() {
+        // A replay's frame size is the recording's, read when it is loaded.
+        if self.replay.is_some() || (self.width.is_some() && self.height.is_some()) {
             return Ok(self);
         }
         let config = match (&self.random_weights, &self.model_config) {
@@ -111,6 +139,8 @@ fn run_service(name: &str, args: &[String]) -> anyhow::Result<()> {
         "grasp-executor" => {
             sketchgrasp_grasp_executor::run(sketchgrasp_grasp_executor::Args::try_parse_from(argv)?)
         }
+        "recorder" => sketchgrasp_recorder::run(&sketchgrasp_recorder::Args::try_parse_from(argv)?)
+            .map(|_| ()),
         other => bail!("unknown service {other:?}"),
     }
 }
@@ -140,7 +170,8 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
     };
     let w = args.width.unwrap_or(640).to_string();
     let h = args.height.unwrap_or(480).to_string();
-    let every = (args.frames / args.categories.len().max(1) as u64).max(1);
+    let frames = args.frame_count();
+    let every = (frames / args.categories.len().max(1) as u64).max(1);
     let mut sketch_args: Vec<String> = Vec::new();
     for c in &args.categories {
         sketch_args.extend(["--sketch".into(), format!("builtin:{c}:testA:0")]);
@@ -150,10 +181,29 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
         every.to_string(),
         "--lockstep".into(),
         "--frames".into(),
-        args.frames.to_string(),
+        frames.to_string(),
     ]);
+    // The first trigger waits for every other node, the recorder included.
+    let mut first = vec![
+        "camera",
+        "sketch-encoder",
+        "image-encoder",
+        "grasp-detector",
+        "grasp-executor",
+    ];
+    if args.record.is_some() {
+        first.push("recorder");
+    }
+    let after = format!(
+        "after = [{}]\n",
+        first
+            .iter()
+            .map(|n| format!("\"{n}\""))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
-    let nodes: Vec<NodeRow> = vec![
+    let mut nodes: Vec<NodeRow> = vec![
         (
             "camera",
             [
@@ -176,11 +226,7 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
         ),
         (
             "image-encoder",
-            [
-                model.clone(),
-                s(&["--max-width", &w, "--max-height", &h]),
-            ]
-            .concat(),
+            [model.clone(), s(&["--max-width", &w, "--max-height", &h])].concat(),
             "\"camera/frame\"",
             "\"image/features\"",
             "image-encoder ready",
@@ -208,9 +254,29 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
             "\"grasp/outcome\"",
             "\"sketch/query\"",
             "sketch-source ready",
-            "after = [\"camera\", \"sketch-encoder\", \"image-encoder\", \"grasp-detector\", \"grasp-executor\"]\n",
+            &after,
         ),
     ];
+    if let Some(out) = &args.record {
+        let recorder = (
+            "recorder",
+            vec![
+                "--out".into(),
+                out.display().to_string(),
+                "--topics".into(),
+                RECORDED.into(),
+            ],
+            "\"camera/frame\", \"sketch/query\", \"grasp/detections\", \"grasp/command\", \"grasp/outcome\"",
+            "",
+            "[recorder] recording",
+            "",
+        );
+        nodes.insert(nodes.len() - 1, recorder);
+    }
+    if args.replay.is_some() {
+        // This process publishes camera/frame and sketch/query from the recording.
+        nodes.retain(|n| n.0 != "camera" && n.0 != "sketch-source");
+    }
     let quote = |v: &[String]| {
         v.iter()
             .map(|a| format!("\"{}\"", a.replace('\\', "\\\\").replace('"', "\\\"")))
@@ -225,6 +291,10 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
     out += &format!("prefix = \"{}\"\n", prefix.unwrap_or("auto"));
     out += "search_path = [\"../target/release\", \"../target/debug\"]\n";
     out += "sigint_grace_s = 5.0\nsigterm_grace_s = 3.0\nclean_stale_shm = true\n";
+    if args.replay.is_some() {
+        out +=
+            "external_inputs = [\"camera/frame\", \"sketch/query\"]  # published by the replay\n";
+    }
     for (name, node_args, inputs, outputs, ready, extra) in nodes {
         let (exe, mut argv) = match launch {
             Launch::Binaries => (format!("sketchgrasp-{name}"), vec![]),
@@ -235,7 +305,8 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
         };
         argv.extend(s(&["--prefix", "{prefix}", "--name", "{node}"]));
         argv.extend(node_args);
-        let restart = if name == "sketch-source" {
+        // A restarted recorder would start its file over.
+        let restart = if name == "sketch-source" || name == "recorder" {
             "restart = \"never\"\n".to_string()
         } else {
             "restart = \"on-failure\"\nrestart_delay_s = 0.2\nmax_restarts = 5\nrestart_window_s = 60.0\n"
@@ -292,14 +363,179 @@ fn status_name(s: u32) -> &'static str {
     }
 }
 
-/// Runs the graph and collects `frames` outcomes.
+/// A recording loaded for `--replay`: what to publish and which frames to expect back.
+struct ReplaySource {
+    items: Vec<Timed>,
+    seqs: BTreeSet<u64>,
+    width: u32,
+    height: u32,
+    /// Frames from the synthetic world, which the simulated robot can judge.
+    synthetic: usize,
+}
+
+/// Reads `path` for replay: its frames (the first `limit`) with the queries before them.
+fn load_replay(path: &Path, limit: Option<u64>) -> anyhow::Result<ReplaySource> {
+    let what = || format!("cannot replay {}", path.display());
+    let rec = Recording::open(path).with_context(what)?;
+    if *rec.health() == Health::NoSummary {
+        eprintln!(
+            "warning: {} has no summary (its recorder did not finish); replaying what a linear scan reads",
+            path.display()
+        );
+    }
+    let loaded = replay::load(&rec, &replay::Selection::default()).with_context(what)?;
+    if let Some(w) = &loaded.warning {
+        eprintln!("warning: {w}; replaying the readable messages");
+    }
+    let mut src = ReplaySource {
+        items: Vec::new(),
+        seqs: BTreeSet::new(),
+        width: 0,
+        height: 0,
+        synthetic: 0,
+    };
+    let mut queries = 0;
+    let mut duplicates = 0;
+    for t in loaded.items {
+        match &t.item {
+            Item::Query(_) => queries += 1,
+            Item::Frame(f) => {
+                if limit.is_some_and(|n| src.seqs.len() as u64 >= n) {
+                    break;
+                }
+                if queries == 0 {
+                    bail!(
+                        "{}: frame {} comes before any sketch query, so the detector would have nothing to look for",
+                        path.display(),
+                        f.header.seq
+                    );
+                }
+                // Outcomes are matched to frames by seq: a repeated seq (a restarted camera) is
+                // replayed once.
+                if !src.seqs.insert(f.header.seq) {
+                    duplicates += 1;
+                    continue;
+                }
+                let m = &f.header.frame;
+                src.width = src.width.max(m.width);
+                src.height = src.height.max(m.height);
+                src.synthetic += (m.source == frame_source::SYNTHETIC) as usize;
+            }
+        }
+        src.items.push(t);
+    }
+    // Queries after the last replayed frame would change nothing.
+    while matches!(
+        src.items.last(),
+        Some(Timed {
+            item: Item::Query(_),
+            ..
+        })
+    ) {
+        src.items.pop();
+    }
+    if duplicates > 0 {
+        eprintln!("warning: {duplicates} frame(s) repeat an earlier seq and are skipped");
+    }
+    if src.seqs.is_empty() {
+        bail!(
+            "{}: the recording has no camera frames (record camera/frame to replay it)",
+            path.display()
+        );
+    }
+    Ok(src)
+}
+
+/// The replay half of `--replay`: a thread that owns the replay's iceoryx2 ports (they are not
+/// `Send`), opens them, waits for `go`, publishes at max speed, and keeps the ports until
+/// [`Feeder::finish`] (the executor may still hold the last frames).
+struct Feeder {
+    go: mpsc::Sender<()>,
+    release: mpsc::Sender<()>,
+    thread: std::thread::JoinHandle<anyhow::Result<Replayed>>,
+}
+
+/// When (monotonic ns) the replay thread published each frame, by seq.
+struct Replayed {
+    published: BTreeMap<u64, u64>,
+}
+
+impl Feeder {
+    fn start(prefix: &str, items: Vec<Timed>, ack_timeout: Duration) -> anyhow::Result<Self> {
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let (go, go_rx) = mpsc::channel();
+        let (release, release_rx) = mpsc::channel::<()>();
+        let prefix = prefix.to_string();
+        let thread = std::thread::spawn(move || {
+            let replayer = match Replayer::new(&prefix, &items, true) {
+                Ok(r) => {
+                    let _ = ready_tx.send(None);
+                    r
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Some(format!("{e:#}")));
+                    return Err(e);
+                }
+            };
+            let mut published = BTreeMap::new();
+            if go_rx.recv().is_err() {
+                return Ok(Replayed { published });
+            }
+            let stats = replayer.run_observed(
+                &items,
+                &ReplayOptions {
+                    max_speed: true,
+                    ack_timeout,
+                    ..Default::default()
+                },
+                |item, now| {
+                    if let Item::Frame(f) = item {
+                        published.entry(f.header.seq).or_insert(now);
+                    }
+                },
+            );
+            let _ = release_rx.recv();
+            stats.map(|_| Replayed { published })
+        });
+        let feeder = Self {
+            go,
+            release,
+            thread,
+        };
+        match ready_rx.recv() {
+            Ok(None) => Ok(feeder),
+            Ok(Some(e)) => {
+                let _ = feeder.finish();
+                bail!("opening the replay's ports: {e}")
+            }
+            Err(_) => bail!("the replay thread ended before opening its ports"),
+        }
+    }
+
+    fn finish(self) -> anyhow::Result<Replayed> {
+        drop(self.go);
+        drop(self.release);
+        self.thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the replay thread panicked"))?
+    }
+}
+
+/// Runs the graph and collects one outcome per frame (live: `--frames`; replay: the recorded
+/// frames, at most `--frames`).
 pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
-    if args.frames == 0 || args.categories.is_empty() {
+    if args.frames == Some(0) || (args.replay.is_none() && args.categories.is_empty()) {
         bail!("--frames and --categories must not be empty");
     }
-    for c in &args.categories {
-        sketchgrasp_world::Category::from_name(c).map_err(|e| anyhow::anyhow!("{e}"))?;
-    }
+    let source = match &args.replay {
+        Some(path) => Some(load_replay(path, args.frames)?),
+        None => {
+            for c in &args.categories {
+                sketchgrasp_world::Category::from_name(c).map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
+            None
+        }
+    };
     if args.random_weights.is_none() && !args.model.join("model.safetensors").exists() {
         bail!(
             "no trained weights at {} (model.safetensors missing); pass --model DIR or --random-weights SEED",
@@ -316,59 +552,101 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
         args.model_config =
             Some(std::fs::canonicalize(c).with_context(|| format!("{}", c.display()))?);
     }
+    if let Some(out) = &args.record {
+        // The recorder runs in the graph's directory.
+        args.record = Some(std::path::absolute(out).with_context(|| format!("{}", out.display()))?);
+    }
+    let expected: BTreeSet<u64> = match &source {
+        Some(src) => {
+            args.width = Some(src.width);
+            args.height = Some(src.height);
+            if src.synthetic < src.seqs.len() {
+                eprintln!(
+                    "note: {} of {} recorded frames are not from the synthetic world: without its ground truth the simulated robot reports them unjudged (their grasps are still shown)",
+                    src.seqs.len() - src.synthetic,
+                    src.seqs.len()
+                );
+            }
+            src.seqs.clone()
+        }
+        None => (0..args.frame_count()).collect(),
+    };
     let text = graph_toml(&args, Some(&prefix), &Launch::MultiCall(exe));
     let file = dir.join("demo.toml");
     std::fs::write(&file, &text)?;
     // Subscribe before anything runs, so the first outcome cannot be missed.
     let rt = Runtime::new(&prefix, "demo")?;
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME)?;
+    // The replay's ports exist before the graph starts, as the camera's would.
+    let feeder = match source {
+        Some(src) => Some(Feeder::start(
+            &prefix,
+            src.items,
+            Duration::from_secs(args.timeout_s),
+        )?),
+        None => None,
+    };
     let plan = sketchgrasp_launch::Plan::from_file(&file)?;
     let mut options = sketchgrasp_launch::LaunchOptions::quiet();
     options.print_output = !quiet;
     let graph = sketchgrasp_launch::Launcher::start_with(plan, options)?;
     let mut results: BTreeMap<u64, FrameResult> = BTreeMap::new();
     let mut failure = None;
-    let exit = rt.run(
-        &[outcomes.wait_with_deadline(Duration::from_secs(args.timeout_s))],
-        None,
-        |wake| {
-            match wake {
-                Wake::Input(_) => {
-                    while let Ok(Some(s)) = outcomes.subscriber.receive() {
-                        let h = *s.user_header();
-                        let o = s.payload();
-                        if h.seq >= args.frames {
-                            continue;
+    // Live, the sketch source waits for every node; a replay starts once all are ready.
+    let started = match &feeder {
+        Some(f) => graph
+            .wait_ready(Duration::from_secs(args.timeout_s.max(120) + 30))
+            .map_err(|e| anyhow::anyhow!("the graph did not start: {e}"))
+            .map(|()| {
+                let _ = f.go.send(());
+            }),
+        None => Ok(()),
+    };
+    let exit = match &started {
+        Ok(()) => rt.run(
+            &[outcomes.wait_with_deadline(Duration::from_secs(args.timeout_s))],
+            None,
+            |wake| {
+                match wake {
+                    Wake::Input(_) => {
+                        while let Ok(Some(s)) = outcomes.subscriber.receive() {
+                            let h = *s.user_header();
+                            let o = s.payload();
+                            if !expected.contains(&h.seq) {
+                                continue;
+                            }
+                            results.entry(h.seq).or_insert(FrameResult {
+                                seq: h.seq,
+                                category: h.category.as_str().to_string(),
+                                grasp: (o.has_grasp == 1).then_some(o.grasp),
+                                hit: o.status == outcome_status::HIT,
+                                status: o.status,
+                                header: h,
+                            });
                         }
-                        results.entry(h.seq).or_insert(FrameResult {
-                            seq: h.seq,
-                            category: h.category.as_str().to_string(),
-                            grasp: (o.has_grasp == 1).then_some(o.grasp),
-                            hit: o.status == outcome_status::HIT,
-                            status: o.status,
-                            header: h,
-                        });
                     }
+                    Wake::Deadline(_) => {
+                        failure = Some(format!(
+                            "no outcome for {} s after {} of {} frames",
+                            args.timeout_s,
+                            results.len(),
+                            expected.len()
+                        ));
+                        return Flow::Stop;
+                    }
+                    _ => {}
                 }
-                Wake::Deadline(_) => {
-                    failure = Some(format!(
-                        "no outcome for {} s after {} of {} frames",
-                        args.timeout_s,
-                        results.len(),
-                        args.frames
-                    ));
-                    return Flow::Stop;
+                if results.len() >= expected.len() {
+                    Flow::Stop
+                } else {
+                    Flow::Continue
                 }
-                _ => {}
-            }
-            if results.len() as u64 >= args.frames {
-                Flow::Stop
-            } else {
-                Flow::Continue
-            }
-        },
-    );
+            },
+        ),
+        Err(_) => Ok(sketchgrasp_service_runtime::Exit::Stopped),
+    };
     let outcome = graph.shutdown();
+    let replayed = feeder.map(Feeder::finish);
     drop(outcomes);
     drop(rt);
     sketchgrasp_service_runtime::remove_run_leftovers(&prefix)?;
@@ -380,11 +658,28 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
     if !outcome.stuck.is_empty() {
         bail!("processes did not exit: {:?}", outcome.stuck);
     }
+    started?;
     exit?;
-    if let Some(f) = failure {
-        bail!(f);
+    let replayed = match (failure, replayed) {
+        (Some(f), Some(Err(e))) => bail!("{f}: the replay failed: {e:#}"),
+        (Some(f), _) => bail!(f),
+        (None, Some(Err(e))) => bail!("the replay failed: {e:#}"),
+        (None, r) => r.transpose()?,
+    };
+    let mut results: Vec<FrameResult> = results.into_values().collect();
+    if let Some(r) = replayed {
+        // The camera and sketch-source stamps are the recording's (another run, another time):
+        // left out of the table; end to end starts when the replay published the frame.
+        for f in &mut results {
+            let h = &mut f.header;
+            *h.stamp_mut(Stage::SketchSource) = Default::default();
+            *h.stamp_mut(Stage::Camera) = sketchgrasp_ipc_types::StageStamp {
+                published_ns: r.published.get(&f.seq).copied().unwrap_or(0),
+                ..Default::default()
+            };
+        }
     }
-    Ok(results.into_values().collect())
+    Ok(results)
 }
 
 /// p50/p90/p99/max in milliseconds per stage.
@@ -464,12 +759,41 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let hits = results.iter().filter(|r| r.hit).count();
-    let hit_rate = hits as f64 / results.len().max(1) as f64;
-    println!(
-        "\nhit rate: {hits}/{} = {:.1}%",
-        results.len(),
-        100.0 * hit_rate
-    );
+    // Unjudged frames (no ground truth: not from the synthetic world) do not count.
+    let judged = results
+        .iter()
+        .filter(|r| r.status != outcome_status::UNJUDGED)
+        .count();
+    let hit_rate = (judged > 0).then(|| hits as f64 / judged as f64);
+    match hit_rate {
+        Some(rate) => println!("\nhit rate: {hits}/{judged} = {:.1}%", 100.0 * rate),
+        None => println!(
+            "\nhit rate: n/a (no frame could be judged: the simulated robot needs the synthetic world's ground truth, which these frames lack)"
+        ),
+    }
+    if judged > 0 && judged < results.len() {
+        println!("({} frame(s) unjudged)", results.len() - judged);
+    }
+    if let Some(path) = &args.record {
+        let info = Recording::open(path)
+            .with_context(|| format!("reading back {}", path.display()))?
+            .info();
+        let n = |topic: &str| {
+            info.topics
+                .iter()
+                .filter(|t| t.topic == topic)
+                .map(|t| t.count)
+                .sum::<u64>()
+        };
+        println!(
+            "recorded {}: {} frames, {} queries, {} detections, {} outcomes",
+            path.display(),
+            n(sketchgrasp_recording::schemas::TOPIC_COLOR),
+            n(sketchgrasp_recording::schemas::TOPIC_SKETCH_QUERY),
+            n(sketchgrasp_recording::schemas::TOPIC_DETECTIONS),
+            n(sketchgrasp_recording::schemas::TOPIC_OUTCOME),
+        );
+    }
     if let Some(path) = &args.json {
         let frames: Vec<serde_json::Value> = results
             .iter()
@@ -482,6 +806,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         "theta_deg": g.theta_deg, "score": g.score
                     })),
                     "hit": r.hit,
+                    "status": status_name(r.status),
                 })
             })
             .collect();

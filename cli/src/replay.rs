@@ -1,14 +1,16 @@
 //! `sketchgrasp replay FILE.mcap --prefix P [--rate R] [--loop] [--start S] [--topics ...]
 //! [--max-speed]`: stands in for the camera and the sketch source, republishing the recording's
-//! frames and queries into the run's services. A damaged recording replays what is readable,
-//! after a warning.
+//! frames and queries into the run's services. A damaged recording (truncated, or without its
+//! summary) replays what is readable, after a warning. `sketchgrasp demo --replay FILE` runs the
+//! whole graph on a recording instead.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
 use sketchgrasp_recorder::replayer::{ReplayOptions, Replayer};
-use sketchgrasp_recording::{reader::Recording, replay};
+use sketchgrasp_recording::reader::{Health, Recording};
+use sketchgrasp_recording::replay;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -50,6 +52,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let rec = Recording::open(&args.file)
         .with_context(|| format!("cannot replay {}", args.file.display()))?;
+    if *rec.health() == Health::NoSummary {
+        eprintln!(
+            "warning: {} has no summary (its recorder did not finish); replaying what a linear scan reads",
+            args.file.display()
+        );
+    }
     let loaded = replay::load(
         &rec,
         &replay::Selection {

@@ -40,7 +40,7 @@ pub fn run(args: Args) -> Result<()> {
         "--width and --height must be positive"
     );
     let graph = demo::Args {
-        frames: args.frames,
+        frames: Some(args.frames),
         width: Some(args.width),
         height: Some(args.height),
         categories: ["banana", "cup", "knife", "apple", "mouse"]
@@ -52,6 +52,8 @@ pub fn run(args: Args) -> Result<()> {
         seed: 1,
         json: None,
         timeout_s: args.timeout_s,
+        replay: None,
+        record: None,
         print_graph: false,
         service: None,
         service_args: Vec::new(),

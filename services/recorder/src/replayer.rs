@@ -178,6 +178,18 @@ impl Replayer {
 
     /// Publishes `items` (from [`sketchgrasp_recording::replay::load`]) as the options say.
     pub fn run(&self, items: &[Timed], opts: &ReplayOptions) -> anyhow::Result<ReplayStats> {
+        self.run_observed(items, opts, |_, _| {})
+    }
+
+    /// [`Replayer::run`], calling `published(item, now_ns)` after each message goes out: the
+    /// items keep their recorded stamps, so a caller measuring this run's latency needs the
+    /// replay's own publish times.
+    pub fn run_observed(
+        &self,
+        items: &[Timed],
+        opts: &ReplayOptions,
+        mut published: impl FnMut(&Item, u64),
+    ) -> anyhow::Result<ReplayStats> {
         anyhow::ensure!(
             opts.rate.is_finite() && opts.rate > 0.0,
             "--rate must be a positive number, got {}",
@@ -200,6 +212,7 @@ impl Replayer {
                 self.publish(&t.item).with_context(|| {
                     format!("replaying the message recorded at {} ns", t.log_time)
                 })?;
+                published(&t.item, sketchgrasp_service_runtime::now_ns());
                 match &t.item {
                     Item::Frame(f) => {
                         stats.frames += 1;

@@ -1,0 +1,121 @@
+//! `sketchgrasp demo --replay`: a live demo run recorded with `--record`, replayed through a fresh
+//! graph without camera and sketch source, gives every frame's outcome, the same grasps, and
+//! leaves no shared memory behind. The tiny fixture architecture with random weights keeps it fast.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use sketchgrasp_service_runtime::run_leftovers;
+
+const EXE: &str = env!("CARGO_BIN_EXE_sketchgrasp");
+const TINY: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../tests/fixtures/tiny-model.toml"
+);
+/// Watchdog: a demo run taking longer than this is killed and the test fails.
+const WATCHDOG: Duration = Duration::from_secs(300);
+const FRAMES: usize = 3;
+
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs `sketchgrasp demo ARGS` under the watchdog; stdout, and checks it exited 0 and left no
+/// file of its run prefix (`sgdemo_PID_`) in shared memory.
+fn demo(args: &[&str]) -> String {
+    let child = Command::new(EXE)
+        .arg("demo")
+        .args([
+            "--random-weights",
+            "1",
+            "--model-config",
+            TINY,
+            "--timeout-s",
+            "120",
+        ])
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn sketchgrasp demo");
+    let pid = child.id();
+    let (done, wait) = mpsc::channel::<()>();
+    let watchdog = std::thread::spawn(move || {
+        let fired = wait.recv_timeout(WATCHDOG) == Err(mpsc::RecvTimeoutError::Timeout);
+        if fired {
+            let _ = Command::new("kill")
+                .args(["-KILL", &pid.to_string()])
+                .status();
+        }
+        fired
+    });
+    let out = child.wait_with_output().expect("wait for the demo");
+    drop(done);
+    assert!(!watchdog.join().unwrap(), "watchdog: demo {args:?} hung");
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    );
+    assert!(
+        out.status.success(),
+        "demo {args:?} failed\n{stdout}\n{stderr}"
+    );
+    let prefix = format!("sgdemo_{pid}_");
+    assert_eq!(run_leftovers(&prefix), Vec::<PathBuf>::new(), "{prefix}");
+    stdout
+}
+
+fn frames_of(json: &Path) -> Vec<serde_json::Value> {
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    doc["frames"].as_array().unwrap().clone()
+}
+
+#[test]
+fn demo_replays_a_recorded_run_with_the_same_grasps() {
+    let dir = TempDir(std::env::temp_dir().join(format!("sgcli-demo-{}", std::process::id())));
+    std::fs::create_dir_all(&dir.0).unwrap();
+    let p = |name: &str| dir.0.join(name).to_str().unwrap().to_string();
+    let (rec, live, again, two) = (
+        p("live.mcap"),
+        p("live.json"),
+        p("replay.json"),
+        p("two.json"),
+    );
+
+    let out = demo(&[
+        "--frames",
+        &FRAMES.to_string(),
+        "--categories",
+        "banana",
+        "--record",
+        &rec,
+        "--json",
+        &live,
+    ]);
+    assert!(
+        out.contains(&format!(": {FRAMES} frames,"))
+            && out.contains(&format!(", {FRAMES} detections")),
+        "{out}"
+    );
+
+    let out = demo(&["--replay", &rec, "--json", &again]);
+    let lines = out.lines().filter(|l| l.starts_with("frame ")).count();
+    assert_eq!(lines, FRAMES, "{out}");
+    assert!(out.contains("hit rate: "), "{out}");
+    assert!(out.contains("end_to_end"), "{out}");
+    let (want, got) = (frames_of(Path::new(&live)), frames_of(Path::new(&again)));
+    assert_eq!(got.len(), FRAMES);
+    // Same frames, same query, same weights: downstream cannot tell replay from live.
+    assert_eq!(got, want, "replayed grasps differ from the live run");
+
+    // --frames below the recording's count replays only the first frames.
+    demo(&["--replay", &rec, "--frames", "2", "--json", &two]);
+    assert_eq!(frames_of(Path::new(&two)), want[..2].to_vec());
+}
