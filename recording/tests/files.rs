@@ -304,8 +304,8 @@ fn other_profiles_and_non_mcap_files_are_refused_clearly() {
     let _ = schemas::PROFILE;
 }
 
-/// The checked-in sample (`recordings/sample.mcap`, made from the synthetic world by the camera
-/// and sketch-source services with the recorder; see `recordings/README.md`).
+/// The checked-in sample (`recordings/sample.mcap`, a demo run on the synthetic world recorded
+/// with `sketchgrasp demo --record`; see `recordings/README.md`): frames, queries and detections.
 #[test]
 fn the_sample_recording_is_complete_and_replayable() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../recordings/sample.mcap");
@@ -315,6 +315,9 @@ fn the_sample_recording_is_complete_and_replayable() {
     assert!(info.size_bytes <= 10 * 1024 * 1024);
     assert_eq!(count(&info, TOPIC_COLOR), count(&info, TOPIC_FRAME_HEADER));
     assert!(count(&info, TOPIC_COLOR) > 0 && count(&info, TOPIC_SKETCH_QUERY) > 0);
+    // One grasp overlay (foxglove.ImageAnnotations) per frame.
+    assert_eq!(count(&info, TOPIC_ANNOTATIONS), count(&info, TOPIC_COLOR));
+    assert_eq!(count(&info, TOPIC_DETECTIONS), count(&info, TOPIC_COLOR));
     let loaded = sketchgrasp_recording::replay::load(&rec, &Default::default()).unwrap();
     assert!(loaded.warning.is_none());
     let frames = loaded

@@ -167,7 +167,11 @@ fn python_mcap_reads_the_sample_recording() {
             "--expect",
             "/camera/frame/color=8",
             "--expect",
-            "/sketch/query=1",
+            "/sketch/query=8",
+            "--expect",
+            "/grasp/detections=8",
+            "--expect",
+            "/grasp/detections/grasps=8",
         ],
     );
     assert!(ok, "{text}");
