@@ -759,10 +759,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let hits = results.iter().filter(|r| r.hit).count();
-    // Unjudged frames (no ground truth: not from the synthetic world) do not count.
+    // Only synthetic frames have the ground truth the simulated robot judges by.
     let judged = results
         .iter()
-        .filter(|r| r.status != outcome_status::UNJUDGED)
+        .filter(|r| r.header.frame.source == frame_source::SYNTHETIC)
         .count();
     let hit_rate = (judged > 0).then(|| hits as f64 / judged as f64);
     match hit_rate {
@@ -772,7 +772,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ),
     }
     if judged > 0 && judged < results.len() {
-        println!("({} frame(s) unjudged)", results.len() - judged);
+        println!(
+            "({} frame(s) not from the synthetic world: unjudged)",
+            results.len() - judged
+        );
     }
     if let Some(path) = &args.record {
         let info = Recording::open(path)

@@ -7,6 +7,9 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
+use sketchgrasp_recording::model::{CameraFrame, Header, SketchQuery};
+use sketchgrasp_recording::schemas;
+use sketchgrasp_recording::writer::{McapWriter, WriterOptions};
 use sketchgrasp_service_runtime::run_leftovers;
 
 const EXE: &str = env!("CARGO_BIN_EXE_sketchgrasp");
@@ -118,4 +121,64 @@ fn demo_replays_a_recorded_run_with_the_same_grasps() {
     // --frames below the recording's count replays only the first frames.
     demo(&["--replay", &rec, "--frames", "2", "--json", &two]);
     assert_eq!(frames_of(Path::new(&two)), want[..2].to_vec());
+}
+
+/// Frames from outside the synthetic world (here: an "image folder" source) have no ground truth:
+/// the demo still shows each frame's grasp and says why there is no hit rate.
+#[test]
+fn demo_replay_of_frames_without_ground_truth_shows_grasps_and_no_hit_rate() {
+    let dir = TempDir(std::env::temp_dir().join(format!("sgcli-demo-nogt-{}", std::process::id())));
+    std::fs::create_dir_all(&dir.0).unwrap();
+    let path = dir.0.join("folder.mcap");
+    let mut w = McapWriter::create(&path, WriterOptions::default()).unwrap();
+    let query = SketchQuery {
+        header: Header {
+            query_id: 1,
+            category: "banana".into(),
+            ..Default::default()
+        },
+        strokes: vec![vec![
+            [10.0, 40.0],
+            [40.0, 20.0],
+            [80.0, 25.0],
+            [110.0, 50.0],
+        ]],
+        word: Some("banana".into()),
+    };
+    w.write(&schemas::encode_query(&query), 1_000, 1_000)
+        .unwrap();
+    let (width, height) = (160u32, 128u32);
+    for seq in 0..2u64 {
+        let mut h = Header {
+            seq,
+            query_id: 1,
+            capture_time_unix_ns: 2_000 + seq,
+            ..Default::default()
+        };
+        h.frame.width = width;
+        h.frame.height = height;
+        h.frame.has_depth = 1;
+        h.frame.source = 2; // an image folder: no scene to judge against
+        h.frame.intrinsics.fx = 150.0;
+        h.frame.intrinsics.fy = 150.0;
+        h.frame.intrinsics.cx = 80.0;
+        h.frame.intrinsics.cy = 64.0;
+        let n = (width * height) as usize;
+        let f = CameraFrame {
+            header: h,
+            rgb: (0..3 * n).map(|i| (i * 7 % 251) as u8).collect(),
+            depth_mm: vec![600; n],
+        };
+        for part in schemas::encode_frame(&f) {
+            w.write(&part, 2_000 + seq, 2_000 + seq).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    let out = demo(&["--replay", path.to_str().unwrap()]);
+    assert_eq!(
+        out.lines().filter(|l| l.starts_with("frame ")).count(),
+        2,
+        "{out}"
+    );
+    assert!(out.contains("hit rate: n/a"), "{out}");
 }
