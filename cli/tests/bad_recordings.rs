@@ -230,3 +230,19 @@ fn demo_replay_of_a_file_without_frames_says_what_is_missing() {
     assert!(!ok);
     assert!(err.contains("no camera frames"), "{err}");
 }
+
+#[test]
+fn a_missing_file_is_named_once_with_its_reason() {
+    let missing = std::env::temp_dir().join(format!("sgcli-missing-{}.mcap", std::process::id()));
+    for cmd in [
+        &["info"][..],
+        &["demo", "--random-weights", "1", "--replay"][..],
+    ] {
+        let mut args = cmd.to_vec();
+        args.push(missing.to_str().unwrap());
+        let (ok, _, err) = sketchgrasp(&args);
+        assert!(!ok);
+        assert!(err.contains("cannot open"), "{err}");
+        assert_eq!(err.matches("No such file").count(), 1, "{err}");
+    }
+}

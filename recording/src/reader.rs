@@ -19,12 +19,14 @@ use mcap::sans_io::{LinearReaderOptions, SummaryReadEvent, SummaryReader, Summar
 
 use crate::schemas::PROFILE;
 
+// The underlying error is part of each message, not a `source()`: chained printing ({:#})
+// would show it twice.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
-    #[error("cannot open {path}: {source}")]
+    #[error("cannot open {path}: {cause}")]
     Open {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     #[error("{path} is not an MCAP file (it does not start with the MCAP magic bytes)")]
     NotMcap { path: PathBuf },
@@ -38,21 +40,21 @@ pub enum ReadError {
         found: String,
         expected: &'static str,
     },
-    #[error("{path}: the summary section is damaged: {source}")]
+    #[error("{path}: the summary section is damaged: {cause}")]
     BadSummary {
         path: PathBuf,
-        source: mcap::McapError,
+        cause: mcap::McapError,
     },
-    #[error("{path} is truncated: it ends inside a record at byte {size} ({source}); the messages before it were readable")]
+    #[error("{path} is truncated: it ends inside a record at byte {size} ({cause}); the messages before it were readable")]
     Truncated {
         path: PathBuf,
         size: u64,
-        source: mcap::McapError,
+        cause: mcap::McapError,
     },
-    #[error("reading {path}: {source}")]
+    #[error("reading {path}: {cause}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
 }
 
@@ -222,7 +224,7 @@ fn read_header(path: &Path, file: &mut File) -> Result<(String, String), ReadErr
     let mut head = vec![0u8; 8 + 1 + 8];
     let got = read_up_to(file, &mut head).map_err(|source| ReadError::Io {
         path: path.to_path_buf(),
-        source,
+        cause: source,
     })?;
     if got < 8 || &head[..8] != mcap::MAGIC {
         return Err(ReadError::NotMcap {
@@ -244,7 +246,7 @@ fn read_header(path: &Path, file: &mut File) -> Result<(String, String), ReadErr
     let mut body = vec![0u8; len as usize];
     let got = read_up_to(file, &mut body).map_err(|source| ReadError::Io {
         path: path.to_path_buf(),
-        source,
+        cause: source,
     })?;
     let no_header = || ReadError::NoHeader {
         path: path.to_path_buf(),
@@ -315,11 +317,11 @@ impl Recording {
         let path = path.as_ref().to_path_buf();
         let io = |source| ReadError::Io {
             path: path.clone(),
-            source,
+            cause: source,
         };
         let mut file = File::open(&path).map_err(|source| ReadError::Open {
             path: path.clone(),
-            source,
+            cause: source,
         })?;
         let size = file.metadata().map_err(io)?.len();
         let (profile, library) = read_header(&path, &mut file)?;
@@ -334,7 +336,7 @@ impl Recording {
         if ends_with_magic(&mut file, size).map_err(io)? {
             summary = read_summary(&mut file, size).map_err(|source| ReadError::BadSummary {
                 path: path.clone(),
-                source,
+                cause: source,
             })?;
         }
         let mut rec = Self {
@@ -389,7 +391,7 @@ impl Recording {
     ) -> Result<mcap::io::MessageReader<BufReader<File>>, ReadError> {
         let file = File::open(&self.path).map_err(|source| ReadError::Open {
             path: self.path.clone(),
-            source,
+            cause: source,
         })?;
         Ok(mcap::io::MessageReader::new_with_options(
             BufReader::with_capacity(1 << 16, file),
@@ -519,7 +521,7 @@ impl Iterator for Messages {
                 Some(Err(ReadError::Truncated {
                     path: self.path.clone(),
                     size: self.size,
-                    source,
+                    cause: source,
                 }))
             }
         }
