@@ -1,14 +1,22 @@
-//! The grasp executor process: takes the top grasp of each `grasp/detections` message, finds the
-//! frame it was detected on (held from `camera/frame`), deprojects it into a 3D grasp pose in
-//! the robot base frame ([`plan`]), publishes it on `grasp/command`, hands it to a
-//! [`RobotDriver`], and publishes the result on `grasp/outcome`.
+//! The grasp executor process: for each `grasp/detections` message it finds the frame the
+//! grasps were detected on (held from `camera/frame`), fits the table plane to that frame's
+//! depth ([`table`]), and walks the grasps best first (up to `--max-attempts`): each is
+//! deprojected into a 3D pose in the robot base frame, approaching against the table normal
+//! (the optical axis when the fit fails) ([`plan`]), and rejected when it is too wide, has no
+//! depth, or its finger boxes meet the depth point cloud ([`collision`], parry3d). The first
+//! grasp that survives is published on `grasp/command`, handed to a [`RobotDriver`], and the
+//! result published on `grasp/outcome`; when every attempt is rejected the outcome is
+//! `REJECTED` (with the top grasp) and the log names each reason. A bad message is logged and
+//! the service carries on.
 //!
 //! The default driver is [`SimulatedRobot`]: for a synthetic frame it regenerates the scene from
 //! the seed in the frame header and judges the grasp with the world's ground truth (is it a
 //! correct grasp of an object of the sketched category: rotated Jaccard > 0.25 and angle
 //! < 30°?). Frames without ground truth are executed but reported unjudged.
 
+pub mod collision;
 pub mod plan;
+pub mod table;
 
 use std::collections::VecDeque;
 
@@ -24,7 +32,9 @@ use sketchgrasp_service_runtime::{
 };
 use sketchgrasp_world::{Scene, SceneConfig};
 
-pub use plan::{plan, PlanError, PlannedGrasp, PlannerConfig};
+pub use collision::FingerConfig;
+pub use plan::{check_fingers, plan, ApproachSource, PlanError, PlannedGrasp, PlannerConfig};
+pub use table::{fit_table, Plane, PlaneFit, PlaneFitConfig, PlaneFitError};
 
 const NAME: &str = "grasp-executor";
 
@@ -45,6 +55,100 @@ pub struct Args {
     /// Largest gripper opening, metres.
     #[arg(long, default_value_t = 0.085)]
     pub max_opening: f64,
+    /// Approach direction: against the fitted table normal (falls back to the optical axis when
+    /// the fit fails) or always along the optical axis.
+    #[arg(long, value_enum, default_value_t = ApproachMode::Table)]
+    pub approach: ApproachMode,
+    /// Grasps tried, best first, before the frame's outcome is REJECTED.
+    #[arg(long, default_value_t = 5)]
+    pub max_attempts: usize,
+    /// Finger size along the closing axis, metres.
+    #[arg(long, default_value_t = 0.010)]
+    pub finger_thickness: f64,
+    /// Finger size along the jaw, metres.
+    #[arg(long, default_value_t = 0.020)]
+    pub finger_depth: f64,
+    /// Finger length along the approach, metres.
+    #[arg(long, default_value_t = 0.050)]
+    pub finger_length: f64,
+    /// How far the fingertips go past the grasp point, metres (kept above the table).
+    #[arg(long, default_value_t = 0.015)]
+    pub finger_insertion: f64,
+    /// Cloud points closer than this to a finger collide, metres.
+    #[arg(long, default_value_t = 0.003)]
+    pub collision_margin: f64,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ApproachMode {
+    Table,
+    Optical,
+}
+
+impl Args {
+    /// The executor settings these flags describe.
+    pub fn config(&self) -> anyhow::Result<ExecutorConfig> {
+        let fingers = FingerConfig {
+            thickness_m: self.finger_thickness,
+            depth_m: self.finger_depth,
+            length_m: self.finger_length,
+            insertion_m: self.finger_insertion,
+            margin_m: self.collision_margin,
+            ..FingerConfig::default()
+        };
+        for (name, v, zero_ok) in [
+            ("--finger-thickness", fingers.thickness_m, false),
+            ("--finger-depth", fingers.depth_m, false),
+            ("--finger-length", fingers.length_m, false),
+            ("--finger-insertion", fingers.insertion_m, true),
+            ("--collision-margin", fingers.margin_m, true),
+            ("--pre-grasp-offset", self.pre_grasp_offset, true),
+            ("--max-opening", self.max_opening, false),
+        ] {
+            if !v.is_finite() || v < 0.0 || (v == 0.0 && !zero_ok) || v > 1.0 {
+                anyhow::bail!(
+                    "{name} {v}: expected metres in {}..=1",
+                    if zero_ok { "0" } else { "(0" }
+                );
+            }
+        }
+        if self.max_attempts == 0 {
+            anyhow::bail!("--max-attempts must be at least 1");
+        }
+        Ok(ExecutorConfig {
+            planner: PlannerConfig {
+                t_base_from_camera: parse_extrinsic(&self.t_base_camera)?,
+                pre_grasp_offset_m: self.pre_grasp_offset,
+                gripper_max_opening_m: self.max_opening,
+                fingers,
+            },
+            plane: PlaneFitConfig::default(),
+            table_normal: self.approach == ApproachMode::Table,
+            max_attempts: self.max_attempts,
+        })
+    }
+}
+
+/// Everything the executor decides with.
+#[derive(Clone, Debug)]
+pub struct ExecutorConfig {
+    pub planner: PlannerConfig,
+    pub plane: PlaneFitConfig,
+    /// Approach against the table normal when the plane fit succeeds.
+    pub table_normal: bool,
+    /// Grasps tried, best first.
+    pub max_attempts: usize,
+}
+
+impl Default for ExecutorConfig {
+    fn default() -> Self {
+        Self {
+            planner: PlannerConfig::default(),
+            plane: PlaneFitConfig::default(),
+            table_normal: true,
+            max_attempts: 5,
+        }
+    }
 }
 
 /// Parses `x,y,z,qx,qy,qz,qw`.
@@ -154,11 +258,7 @@ impl RobotDriver for SimulatedRobot {
 const HELD_FRAMES: usize = 3;
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = PlannerConfig {
-        t_base_from_camera: parse_extrinsic(&args.t_base_camera)?,
-        pre_grasp_offset_m: args.pre_grasp_offset,
-        gripper_max_opening_m: args.max_opening,
-    };
+    let cfg = args.config()?;
     let mut robot = SimulatedRobot::default();
     let rt = Runtime::new(&args.common.prefix, args.common.node_name(NAME))?;
     let detections = rt.input::<GraspDetections>(names::GRASP_DETECTIONS)?;
@@ -168,6 +268,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     log!(NAME, "grasp-executor ready");
     type FrameSample = iceoryx2::sample::Sample<iceoryx2::service::ipc::Service, [u8], Header>;
     let mut held: VecDeque<FrameSample> = VecDeque::new();
+    let mut last_source = None;
     rt.run(&[frames.wait(), detections.wait()], None, |wake| {
         match wake {
             Wake::Input(0) => {
@@ -190,6 +291,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         t,
                         &cfg,
                         &mut robot,
+                        &mut last_source,
                         &commands,
                         &outcomes,
                     ) {
@@ -204,79 +306,512 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A frame's depth as the executor sees it.
+pub struct DepthFrame<'a> {
+    pub meta: FrameMeta,
+    pub depth_mm: &'a [u16],
+}
+
+/// What the executor decided for one detections message.
+#[derive(Debug)]
+pub struct Decision {
+    /// The command for the robot, when a grasp survived.
+    pub command: Option<GraspCommand>,
+    pub outcome: GraspOutcome,
+    /// The frame's table fit (`None` when no frame, or the table normal is off).
+    pub table: Option<Result<PlaneFit, PlaneFitError>>,
+    pub approach: Option<ApproachSource>,
+    /// Rejected grasps before the one executed (or all tried): rank and reason.
+    pub rejected: Vec<(usize, PlanError)>,
+    /// Rank of the executed grasp.
+    pub executed: Option<usize>,
+}
+
+/// Decides one detections message: plane fit, grasps best first, collision check, robot.
+/// Never panics on bad input; a bad grasp is a rejection.
+pub fn decide(
+    det: &GraspDetections,
+    frame: Option<&DepthFrame<'_>>,
+    category: &Category,
+    cfg: &ExecutorConfig,
+    robot: &mut dyn RobotDriver,
+) -> Decision {
+    let mut d = Decision {
+        command: None,
+        outcome: GraspOutcome::default(),
+        table: None,
+        approach: None,
+        rejected: Vec::new(),
+        executed: None,
+    };
+    let grasps = det.as_slice();
+    let Some(top) = grasps.first() else {
+        d.outcome.status = outcome_status::NO_GRASP;
+        return d;
+    };
+    d.outcome.has_grasp = 1;
+    d.outcome.grasp = *top;
+    d.outcome.status = outcome_status::REJECTED;
+    let Some(f) = frame else {
+        return d;
+    };
+    let (w, h, k) = (
+        f.meta.width as usize,
+        f.meta.height as usize,
+        &f.meta.intrinsics,
+    );
+    if cfg.table_normal {
+        d.table = Some(fit_table(f.depth_mm, w, h, k, &cfg.plane));
+    }
+    let plane = match &d.table {
+        Some(Ok(fit)) => Some(fit.plane),
+        _ => None,
+    };
+    for (rank, g) in grasps.iter().enumerate().take(cfg.max_attempts.max(1)) {
+        let planned = plan(g, f.depth_mm, w, h, k, &cfg.planner, plane.as_ref())
+            .and_then(|p| check_fingers(&p, f.depth_mm, w, h, k, &cfg.planner.fingers).map(|()| p));
+        let p = match planned {
+            Ok(p) => p,
+            Err(e) => {
+                d.rejected.push((rank, e));
+                continue;
+            }
+        };
+        d.approach = Some(p.approach_source);
+        d.executed = Some(rank);
+        let q = p.t_base_from_tool.rotation;
+        let tr = p.t_base_from_tool.translation.vector;
+        d.command = Some(GraspCommand {
+            valid: 1,
+            _reserved: 0,
+            position_base_m: [tr.x, tr.y, tr.z],
+            orientation_base_xyzw: [q.i, q.j, q.k, q.w],
+            pre_grasp_base_m: [
+                p.pre_grasp_base_m.x,
+                p.pre_grasp_base_m.y,
+                p.pre_grasp_base_m.z,
+            ],
+            approach_base: [p.approach_base.x, p.approach_base.y, p.approach_base.z],
+            width_m: p.width_m,
+            grasp: *g,
+        });
+        d.outcome.grasp = *g;
+        d.outcome.width_m = p.width_m as f32;
+        let ctx = FrameContext {
+            meta: &f.meta,
+            category,
+        };
+        let (status, grasped) = robot.execute(g, &p, &ctx);
+        d.outcome.status = status;
+        d.outcome.grasped_category = grasped;
+        break;
+    }
+    d
+}
+
 #[allow(clippy::too_many_arguments)]
 fn execute(
     h: &Header,
     det: &GraspDetections,
     frame: Option<&iceoryx2::sample::Sample<iceoryx2::service::ipc::Service, [u8], Header>>,
     t: u64,
-    cfg: &PlannerConfig,
+    cfg: &ExecutorConfig,
     robot: &mut SimulatedRobot,
+    last_source: &mut Option<ApproachSource>,
     commands: &sketchgrasp_service_runtime::Output<GraspCommand>,
     outcomes: &sketchgrasp_service_runtime::Output<GraspOutcome>,
 ) -> anyhow::Result<()> {
-    let mut outcome = GraspOutcome::default();
-    let mut command = GraspCommand::default();
-    match (det.as_slice().first(), frame) {
-        (None, _) => outcome.status = outcome_status::NO_GRASP,
-        (Some(_), None) => {
-            log!(NAME, "frame {}: its camera frame is no longer held", h.seq);
-            outcome.status = outcome_status::REJECTED;
-        }
-        (Some(g), Some(f)) => {
-            outcome.has_grasp = 1;
-            outcome.grasp = *g;
+    let view = match frame {
+        Some(f) => {
             let meta = f.user_header().frame;
-            let (w, hh) = (meta.width as usize, meta.height as usize);
-            let (_, depth) = split_frame(f.payload(), w, hh)?;
-            match plan(g, depth, w, hh, &meta.intrinsics, cfg) {
-                Ok(p) => {
-                    let q = p.t_base_from_tool.rotation;
-                    let tr = p.t_base_from_tool.translation.vector;
-                    command = GraspCommand {
-                        valid: 1,
-                        _reserved: 0,
-                        position_base_m: [tr.x, tr.y, tr.z],
-                        orientation_base_xyzw: [q.i, q.j, q.k, q.w],
-                        pre_grasp_base_m: [
-                            p.pre_grasp_base_m.x,
-                            p.pre_grasp_base_m.y,
-                            p.pre_grasp_base_m.z,
-                        ],
-                        approach_base: [p.approach_base.x, p.approach_base.y, p.approach_base.z],
-                        width_m: p.width_m,
-                        grasp: *g,
-                    };
-                    outcome.width_m = p.width_m as f32;
-                    let ctx = FrameContext {
-                        meta: &meta,
-                        category: &h.category,
-                    };
-                    let (status, grasped) = robot.execute(g, &p, &ctx);
-                    outcome.status = status;
-                    outcome.grasped_category = grasped;
-                }
-                Err(e) => {
-                    log!(NAME, "frame {}: grasp rejected: {e}", h.seq);
-                    outcome.status = outcome_status::REJECTED;
-                }
+            let (_, depth) = split_frame(f.payload(), meta.width as usize, meta.height as usize)?;
+            Some(DepthFrame {
+                meta,
+                depth_mm: depth,
+            })
+        }
+        None => {
+            if !det.as_slice().is_empty() {
+                log!(NAME, "frame {}: its camera frame is no longer held", h.seq);
             }
+            None
+        }
+    };
+    let d = decide(det, view.as_ref(), &h.category, cfg, robot);
+    // Say which approach is in use when it changes (not every frame).
+    if d.approach.is_some() && d.approach != *last_source {
+        match &d.table {
+            Some(Ok(fit)) => log!(
+                NAME,
+                "frame {}: approach against the table normal (tilt {:.1}°, {} of {} points, rms {:.1} mm)",
+                h.seq,
+                fit.plane.tilt_deg(),
+                fit.inliers,
+                fit.points,
+                fit.rms_m * 1e3
+            ),
+            Some(Err(e)) => log!(NAME, "frame {}: approach along the optical axis: {e}", h.seq),
+            None => log!(NAME, "frame {}: approach along the optical axis (--approach optical)", h.seq),
+        }
+        *last_source = d.approach;
+    }
+    if d.executed.is_none() {
+        for (rank, e) in &d.rejected {
+            log!(NAME, "frame {}: grasp #{rank} rejected: {e}", h.seq);
         }
     }
     let mut header = *h;
     header.mark_received(Stage::GraspExecutor, t);
     header.mark_computed(Stage::GraspExecutor);
-    if command.valid == 1 {
+    if let Some(command) = d.command {
         let mut s = commands.publisher.loan_uninit()?.write_payload(command);
         *s.user_header_mut() = header;
         s.user_header_mut().mark_published(Stage::GraspExecutor);
         s.send()?;
         commands.notify()?;
     }
-    let mut s = outcomes.publisher.loan_uninit()?.write_payload(outcome);
+    let mut s = outcomes.publisher.loan_uninit()?.write_payload(d.outcome);
     *s.user_header_mut() = header;
     s.user_header_mut().mark_published(Stage::GraspExecutor);
     s.send()?;
     outcomes.notify()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+    use sketchgrasp_ipc_types::{Intrinsics, MAX_DETECTIONS};
+
+    fn rect(g: &Grasp) -> GraspRect {
+        GraspRect {
+            x: g.x,
+            y: g.y,
+            w: g.w,
+            h: g.h,
+            theta_deg: g.theta_deg,
+            score: g.score,
+        }
+    }
+
+    fn detections(grasps: &[GraspRect]) -> GraspDetections {
+        let mut d = GraspDetections::default();
+        for (i, g) in grasps.iter().take(MAX_DETECTIONS).enumerate() {
+            d.grasps[i] = *g;
+        }
+        d.count = grasps.len().min(MAX_DETECTIONS) as u32;
+        d
+    }
+
+    fn synthetic(seed: u64) -> (Scene, FrameMeta) {
+        let cfg = SceneConfig::with_size(640, 480);
+        let s = Scene::generate(&cfg, seed).unwrap();
+        let k = s.intrinsics;
+        let meta = FrameMeta {
+            width: s.width,
+            height: s.height,
+            intrinsics: Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            },
+            source: frame_source::SYNTHETIC,
+            has_depth: 1,
+            scene_seed: seed,
+            scene_width: cfg.width,
+            scene_height: cfg.height,
+        };
+        (s, meta)
+    }
+
+    #[test]
+    fn synthetic_frames_give_valid_commands_against_the_table_normal() {
+        let cfg = ExecutorConfig::default();
+        let mut robot = SimulatedRobot::default();
+        let (mut executed, mut hits, mut tried) = (0, 0, 0);
+        for seed in 0..6u64 {
+            let (scene, meta) = synthetic(seed);
+            let frame = DepthFrame {
+                meta,
+                depth_mm: &scene.depth_mm,
+            };
+            // The table normal from the plane fit against the world's camera tilt.
+            let fit = fit_table(&scene.depth_mm, 640, 480, &meta.intrinsics, &cfg.plane).unwrap();
+            let (s, c) = scene.camera.tilt_deg.to_radians().sin_cos();
+            let truth = Vector3::new(0.0, s as f64, c as f64);
+            let err = (-fit.plane.normal.into_inner()).angle(&truth).to_degrees();
+            assert!(err < 1.0, "seed {seed}: normal off by {err}°");
+            let height = scene.camera.height_mm as f64 / 1000.0;
+            assert!(
+                (fit.plane.d - height).abs() < 0.005,
+                "seed {seed}: {}",
+                fit.plane.d
+            );
+
+            // Each ground-truth grasp of the first object, as the top detection.
+            let inst = &scene.instances[0];
+            let category = Category::new(inst.category.name()).unwrap();
+            for g in &inst.grasps {
+                tried += 1;
+                let d = decide(
+                    &detections(&[rect(g)]),
+                    Some(&frame),
+                    &category,
+                    &cfg,
+                    &mut robot,
+                );
+                assert_eq!(d.outcome.has_grasp, 1);
+                let Some(cmd) = d.command else {
+                    assert_eq!(d.outcome.status, outcome_status::REJECTED);
+                    assert_eq!(d.rejected.len(), 1);
+                    continue;
+                };
+                executed += 1;
+                assert_eq!(cmd.valid, 1);
+                assert_eq!(d.approach, Some(ApproachSource::TableNormal));
+                let q = UnitQuaternion::from_quaternion(Quaternion::new(
+                    cmd.orientation_base_xyzw[3],
+                    cmd.orientation_base_xyzw[0],
+                    cmd.orientation_base_xyzw[1],
+                    cmd.orientation_base_xyzw[2],
+                ));
+                let approach = Vector3::from(cmd.approach_base);
+                // Tool z is the approach; the approach is the table normal moved to the base.
+                assert!((q * Vector3::z() - approach).norm() < 1e-9);
+                let want = cfg.planner.t_base_from_camera.rotation * truth;
+                assert!(approach.angle(&want).to_degrees() < 1.0);
+                let pre = Vector3::from(cmd.pre_grasp_base_m);
+                let pos = Vector3::from(cmd.position_base_m);
+                assert!((pos - pre - approach * 0.10).norm() < 1e-9);
+                // The world's opening fits the gripper and matches the command within 5%.
+                let tg = inst.table_grasps[inst.grasps.iter().position(|x| x == g).unwrap()];
+                let rel =
+                    (cmd.width_m * 1000.0 - tg.opening_mm as f64).abs() / tg.opening_mm as f64;
+                assert!(rel < 0.05, "width {} vs {}", cmd.width_m, tg.opening_mm);
+                if d.outcome.status == outcome_status::HIT {
+                    hits += 1;
+                }
+            }
+        }
+        eprintln!(
+            "ground-truth grasps: {executed} of {tried} pass the collision check, {hits} hits"
+        );
+        // Ground-truth grasps mostly pass the collision check, and the judge accepts them.
+        assert!(executed * 10 >= tried * 6, "{executed} of {tried} executed");
+        assert!(hits * 10 >= executed * 9, "{hits} hits of {executed}");
+    }
+
+    /// A table at 0.7 m with a 4 × 2 cm block 3 cm tall at the image centre.
+    fn block_frame() -> (Vec<u16>, FrameMeta) {
+        let k = Intrinsics {
+            fx: 600.0,
+            fy: 600.0,
+            cx: 320.0,
+            cy: 240.0,
+        };
+        let (w, h) = (640usize, 480usize);
+        let mut d = vec![700u16; w * h];
+        for j in 0..h {
+            for i in 0..w {
+                let p = table::deproject_pixel(&k, i, j, 0.67);
+                if p.x.abs() < 0.02 && p.y.abs() < 0.01 {
+                    d[j * w + i] = 670;
+                }
+            }
+        }
+        let meta = FrameMeta {
+            width: w as u32,
+            height: h as u32,
+            intrinsics: k,
+            has_depth: 1,
+            ..FrameMeta::default()
+        };
+        (d, meta)
+    }
+
+    fn across(w_px: f32) -> GraspRect {
+        GraspRect {
+            x: 320.0,
+            y: 240.0,
+            w: w_px,
+            h: 18.0,
+            theta_deg: 0.0,
+            score: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_colliding_top_grasp_falls_through_to_the_next() {
+        let (depth, meta) = block_frame();
+        let frame = DepthFrame {
+            meta,
+            depth_mm: &depth,
+        };
+        let cfg = ExecutorConfig::default();
+        let mut robot = SimulatedRobot::default();
+        let cat = Category::new("banana").unwrap();
+        // 30 px at 0.67 m ≈ 3.4 cm: narrower than the 4 cm block; 54 px ≈ 6 cm clears it.
+        let d = decide(
+            &detections(&[across(30.0), across(54.0)]),
+            Some(&frame),
+            &cat,
+            &cfg,
+            &mut robot,
+        );
+        assert_eq!(d.executed, Some(1));
+        assert!(
+            matches!(d.rejected[..], [(0, PlanError::FingerCollision(_))]),
+            "{:?}",
+            d.rejected
+        );
+        assert_eq!(d.outcome.grasp, across(54.0));
+        assert_eq!(d.outcome.status, outcome_status::UNJUDGED);
+        let cmd = d.command.unwrap();
+        assert!((cmd.width_m - 54.0 * 0.67 / 600.0).abs() < 1e-9);
+        // Flat table: the table normal is the optical axis, base −z.
+        assert!((Vector3::from(cmd.approach_base) - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-3);
+
+        // All colliding (or too wide): REJECTED with the top grasp and a reason per attempt.
+        let bad = [across(30.0), across(20.0), across(200.0)];
+        let d = decide(&detections(&bad), Some(&frame), &cat, &cfg, &mut robot);
+        assert!(d.command.is_none());
+        assert_eq!(d.outcome.status, outcome_status::REJECTED);
+        assert_eq!((d.outcome.has_grasp, d.outcome.grasp), (1, across(30.0)));
+        assert_eq!(d.rejected.len(), 3);
+        assert!(matches!(d.rejected[2].1, PlanError::TooWide { .. }));
+        // max_attempts bounds the search.
+        let one = ExecutorConfig {
+            max_attempts: 1,
+            ..ExecutorConfig::default()
+        };
+        let d = decide(
+            &detections(&[across(30.0), across(54.0)]),
+            Some(&frame),
+            &cat,
+            &one,
+            &mut robot,
+        );
+        assert!(d.command.is_none() && d.rejected.len() == 1);
+    }
+
+    #[test]
+    fn the_optical_axis_is_the_fallback_when_the_fit_fails() {
+        let (mut depth, meta) = block_frame();
+        // Only a few valid pixels: the block's top and a ring of table around it.
+        for (o, v) in depth.iter_mut().enumerate() {
+            let (i, j) = ((o % 640) as i64, (o / 640) as i64);
+            if (i - 320).abs() > 40 || (j - 240).abs() > 5 {
+                *v = 0;
+            }
+        }
+        let frame = DepthFrame {
+            meta,
+            depth_mm: &depth,
+        };
+        let cfg = ExecutorConfig::default();
+        let cat = Category::new("banana").unwrap();
+        let d = decide(
+            &detections(&[across(54.0)]),
+            Some(&frame),
+            &cat,
+            &cfg,
+            &mut SimulatedRobot::default(),
+        );
+        assert!(
+            matches!(d.table, Some(Err(PlaneFitError::TooFewPoints { .. }))),
+            "{:?}",
+            d.table
+        );
+        assert_eq!(d.approach, Some(ApproachSource::OpticalAxis));
+        assert!(d.command.is_some());
+        // --approach optical skips the fit.
+        let optical = ExecutorConfig {
+            table_normal: false,
+            ..ExecutorConfig::default()
+        };
+        let d = decide(
+            &detections(&[across(54.0)]),
+            Some(&frame),
+            &cat,
+            &optical,
+            &mut SimulatedRobot::default(),
+        );
+        assert!(d.table.is_none());
+        assert_eq!(d.approach, Some(ApproachSource::OpticalAxis));
+    }
+
+    #[test]
+    fn bad_input_is_a_rejection_not_a_panic() {
+        let (depth, meta) = block_frame();
+        let cat = Category::default();
+        let cfg = ExecutorConfig::default();
+        let mut robot = SimulatedRobot::default();
+        let nan = GraspRect {
+            x: f32::NAN,
+            ..across(54.0)
+        };
+        let mut huge = detections(&[across(f32::INFINITY), nan]);
+        huge.count = u32::MAX;
+        let metas = [
+            meta,
+            FrameMeta {
+                intrinsics: Intrinsics {
+                    fx: f32::NAN,
+                    ..meta.intrinsics
+                },
+                ..meta
+            },
+            FrameMeta {
+                intrinsics: Intrinsics {
+                    cx: f32::INFINITY,
+                    ..meta.intrinsics
+                },
+                ..meta
+            },
+            // Says 640×480, carries a shorter depth plane.
+            FrameMeta {
+                width: 1000,
+                ..meta
+            },
+        ];
+        for m in metas {
+            let frame = DepthFrame {
+                meta: m,
+                depth_mm: &depth,
+            };
+            for det in [huge, detections(&[nan]), GraspDetections::default()] {
+                let d = decide(&det, Some(&frame), &cat, &cfg, &mut robot);
+                assert_ne!(d.outcome.status, outcome_status::HIT);
+            }
+        }
+        // No frame held.
+        let d = decide(&detections(&[across(54.0)]), None, &cat, &cfg, &mut robot);
+        assert_eq!(d.outcome.status, outcome_status::REJECTED);
+        let d = decide(&GraspDetections::default(), None, &cat, &cfg, &mut robot);
+        assert_eq!(d.outcome.status, outcome_status::NO_GRASP);
+    }
+
+    #[test]
+    fn flags_become_a_config_and_bad_ones_are_refused() {
+        use clap::Parser;
+        let a = Args::try_parse_from(["x", "--prefix", "p"]).unwrap();
+        let c = a.config().unwrap();
+        assert!(c.table_normal && c.max_attempts == 5);
+        assert_eq!(c.planner.fingers, FingerConfig::default());
+        for bad in [
+            &["x", "--prefix", "p", "--finger-thickness", "0"][..],
+            &["x", "--prefix", "p", "--collision-margin", "nan"],
+            &["x", "--prefix", "p", "--max-attempts", "0"],
+            &["x", "--prefix", "p", "--finger-length=-1"],
+        ] {
+            assert!(
+                Args::try_parse_from(bad).unwrap().config().is_err(),
+                "{bad:?}"
+            );
+        }
+        let o = Args::try_parse_from(["x", "--prefix", "p", "--approach", "optical"]).unwrap();
+        assert!(!o.config().unwrap().table_normal);
+    }
 }

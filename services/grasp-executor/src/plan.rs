@@ -1,16 +1,25 @@
 //! From an image grasp to a 3D pose (DESIGN §7).
 //!
-//! With pinhole intrinsics `K` and a robust depth `Z` (median of the valid depth inside the
-//! rectangle), a pixel `(u, v)` deprojects to `((u − cx)·Z/fx, (v − cy)·Z/fy, Z)` in the camera
-//! frame (OpenCV: x right, y down, z along the optical axis). The jaw tips are the centre
-//! ± w/2 along the closing axis (θ counter-clockwise on screen, so image direction
-//! `(cos θ, −sin θ)`); the width in metres is the distance between the deprojected tips
-//! (≈ w·Z/fx). The tool frame has z along the approach (the optical axis, into the scene) and x
-//! along the closing axis; `base ← camera` is the hand-eye extrinsic, and the pre-grasp pose
-//! backs off along the approach.
+//! With pinhole intrinsics `K` and a robust depth `Z` (the nearest third of the valid depth
+//! inside the rectangle: the object's top, not the table around it), a pixel `(u, v)`
+//! deprojects to `((u − cx)·Z/fx, (v − cy)·Z/fy, Z)` in the camera frame (OpenCV: x right,
+//! y down, z along the optical axis). The jaw tips are the centre ± w/2 along the closing axis
+//! (θ counter-clockwise on screen, so image direction `(cos θ, −sin θ)`), deprojected onto the
+//! plane through the centre perpendicular to the approach (parallel to the table); the width in
+//! metres is their distance (≈ w·Z/fx).
+//!
+//! The tool frame has z along the approach and x along the closing axis (projected
+//! perpendicular to the approach). The approach is against the table normal when a table
+//! plane was fitted ([`crate::table`]), otherwise the optical axis ([`ApproachSource`]). With a
+//! table, the fingertips reach [`FingerConfig::insertion_m`] past the grasp point but stop
+//! [`FingerConfig::table_clearance_m`] above the table. `base ← camera` is the hand-eye
+//! extrinsic; the pre-grasp pose backs off along the approach.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sketchgrasp_ipc_types::{GraspRect, Intrinsics};
+
+use crate::collision::{finger_collisions, FingerConfig};
+use crate::table::Plane;
 
 /// Why a grasp cannot be planned.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -21,6 +30,26 @@ pub enum PlanError {
     TooWide { width_m: f64, max_m: f64 },
     #[error("invalid intrinsics: {0:?}")]
     BadIntrinsics(Intrinsics),
+    #[error("the fingers collide with the depth cloud ({0:?} points near the −x and +x finger)")]
+    FingerCollision([usize; 2]),
+}
+
+/// Which direction the gripper approaches along.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ApproachSource {
+    /// Against the fitted table normal.
+    TableNormal,
+    /// Along the camera's optical axis (no table plane).
+    OpticalAxis,
+}
+
+impl std::fmt::Display for ApproachSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::TableNormal => "table normal",
+            Self::OpticalAxis => "optical axis",
+        })
+    }
 }
 
 /// The executor's geometry settings.
@@ -29,6 +58,7 @@ pub struct PlannerConfig {
     pub t_base_from_camera: Isometry3<f64>,
     pub pre_grasp_offset_m: f64,
     pub gripper_max_opening_m: f64,
+    pub fingers: FingerConfig,
 }
 
 impl Default for PlannerConfig {
@@ -42,21 +72,28 @@ impl Default for PlannerConfig {
             ),
             pre_grasp_offset_m: 0.10,
             gripper_max_opening_m: 0.085,
+            fingers: FingerConfig::default(),
         }
     }
 }
 
-/// A planned grasp, in the base frame.
+/// A planned grasp, in the base frame (and the camera frame, for the collision check).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlannedGrasp {
     pub t_base_from_tool: Isometry3<f64>,
+    pub t_camera_from_tool: Isometry3<f64>,
     pub pre_grasp_base_m: Point3<f64>,
     pub approach_base: Vector3<f64>,
+    pub approach_source: ApproachSource,
     pub width_m: f64,
+    /// The robust depth of the grasp point, metres.
     pub depth_m: f64,
+    /// How far the fingertips go past the tool origin along the approach.
+    pub tip_m: f64,
 }
 
-/// Median of the valid (non-zero) depth samples inside the rotated rectangle, millimetres.
+/// The nearest-third quantile of the valid (non-zero) depth samples inside the rotated rectangle,
+/// millimetres.
 pub fn robust_depth_mm(
     g: &GraspRect,
     depth_mm: &[u16],
@@ -74,8 +111,8 @@ pub fn robust_depth_mm(
             let b = (j as f32 / (n - 1) as f32 - 0.5) * g.h;
             let (x, y) = (g.x + a * ux + b * vx, g.y + a * uy + b * vy);
             if x >= 0.0 && y >= 0.0 && (x as usize) < width && (y as usize) < height {
-                let d = depth_mm[y as usize * width + x as usize];
-                if d > 0 {
+                let d = depth_mm.get(y as usize * width + x as usize).copied();
+                if let Some(d @ 1..) = d {
                     samples.push(d);
                 }
             }
@@ -97,7 +134,9 @@ fn deproject(k: &Intrinsics, u: f64, v: f64, z: f64) -> Point3<f64> {
     )
 }
 
-/// Plans the grasp `g` on a frame with `depth_mm` and intrinsics `k`.
+/// Plans the grasp `g` on a frame with `depth_mm` and intrinsics `k`, approaching against the
+/// normal of `table` when there is one (else along the optical axis). Does not check collisions:
+/// see [`check_fingers`].
 pub fn plan(
     g: &GraspRect,
     depth_mm: &[u16],
@@ -105,30 +144,53 @@ pub fn plan(
     height: usize,
     k: &Intrinsics,
     cfg: &PlannerConfig,
+    table: Option<&Plane>,
 ) -> Result<PlannedGrasp, PlanError> {
-    if k.fx.is_nan() || k.fy.is_nan() || k.fx <= 0.0 || k.fy <= 0.0 {
+    if !crate::table::intrinsics_ok(k) {
         return Err(PlanError::BadIntrinsics(*k));
+    }
+    if depth_mm.len() < width * height {
+        return Err(PlanError::NoDepth { x: g.x, y: g.y });
     }
     let z = robust_depth_mm(g, depth_mm, width, height)
         .ok_or(PlanError::NoDepth { x: g.x, y: g.y })? as f64
         / 1000.0;
+    let (approach, source) = match table {
+        Some(p) => (-p.normal.into_inner(), ApproachSource::TableNormal),
+        None => (Vector3::z(), ApproachSource::OpticalAxis),
+    };
     let t = (g.theta_deg as f64).to_radians();
     let (du, dv) = (t.cos() * g.w as f64 / 2.0, -t.sin() * g.w as f64 / 2.0);
     let (cu, cv) = (g.x as f64, g.y as f64);
     let centre = deproject(k, cu, cv, z);
-    let tip_a = deproject(k, cu - du, cv - dv, z);
-    let tip_b = deproject(k, cu + du, cv + dv, z);
+    // The jaw tips lie on the plane through the centre perpendicular to the approach (parallel
+    // to the table): under a tilted view, equal camera depth would skew the closing axis.
+    let on_plane = |u: f64, v: f64| {
+        let ray = deproject(k, u, v, 1.0).coords;
+        let s = approach.dot(&ray);
+        (s > 1e-6).then(|| Point3::from(ray * (approach.dot(&centre.coords) / s)))
+    };
+    let (Some(tip_a), Some(tip_b)) = (on_plane(cu - du, cv - dv), on_plane(cu + du, cv + dv))
+    else {
+        return Err(PlanError::NoDepth { x: g.x, y: g.y });
+    };
     let width_m = (tip_b - tip_a).norm();
-    if width_m > cfg.gripper_max_opening_m {
+    if !width_m.is_finite() || width_m > cfg.gripper_max_opening_m {
         return Err(PlanError::TooWide {
             width_m,
             max_m: cfg.gripper_max_opening_m,
         });
     }
-    // Tool frame in the camera frame: z = approach (optical axis), x = closing axis.
-    let approach = Vector3::z();
+    // Tool frame in the camera frame: z = approach, x = closing axis.
     let closing = (tip_b - tip_a).normalize();
     let x = (closing - approach * closing.dot(&approach)).normalize();
+    if !x.iter().all(|c| c.is_finite()) {
+        // A zero-width grasp has no closing axis.
+        return Err(PlanError::TooWide {
+            width_m,
+            max_m: cfg.gripper_max_opening_m,
+        });
+    }
     let y = approach.cross(&x);
     let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, approach]));
     let t_camera_from_tool = Isometry3::from_parts(
@@ -138,13 +200,47 @@ pub fn plan(
     let t_base_from_tool = cfg.t_base_from_camera * t_camera_from_tool;
     let approach_base = cfg.t_base_from_camera.rotation * approach;
     let position = Point3::from(t_base_from_tool.translation.vector);
+    let f = &cfg.fingers;
+    let tip_m = match table {
+        Some(p) => (p.height(&centre) - f.table_clearance_m).clamp(0.0, f.insertion_m),
+        None => f.insertion_m,
+    };
     Ok(PlannedGrasp {
         t_base_from_tool,
+        t_camera_from_tool,
         pre_grasp_base_m: position - approach_base * cfg.pre_grasp_offset_m,
         approach_base,
+        approach_source: source,
         width_m,
         depth_m: z,
+        tip_m,
     })
+}
+
+/// Rejects a planned grasp whose finger boxes meet at least [`FingerConfig::min_points`] points
+/// of the depth cloud.
+pub fn check_fingers(
+    p: &PlannedGrasp,
+    depth_mm: &[u16],
+    width: usize,
+    height: usize,
+    k: &Intrinsics,
+    cfg: &FingerConfig,
+) -> Result<(), PlanError> {
+    let hits = finger_collisions(
+        &p.t_camera_from_tool,
+        p.width_m,
+        p.tip_m,
+        depth_mm,
+        width,
+        height,
+        k,
+        cfg,
+    );
+    if hits.iter().any(|&n| n >= cfg.min_points.max(1)) {
+        return Err(PlanError::FingerCollision(hits));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -172,7 +268,7 @@ mod tests {
             theta_deg: 0.0,
             score: 1.0,
         };
-        let p = plan(&g, &depth, w, h, &k(), &PlannerConfig::default()).unwrap();
+        let p = plan(&g, &depth, w, h, &k(), &PlannerConfig::default(), None).unwrap();
         // 60 px at 0.7 m with f = 600: 0.07 m.
         assert!((p.width_m - 0.07).abs() < 1e-9, "{}", p.width_m);
         let pos = p.t_base_from_tool.translation.vector;
@@ -198,7 +294,7 @@ mod tests {
             theta_deg: 90.0,
             score: 1.0,
         };
-        let p = plan(&g, &depth, w, h, &k(), &PlannerConfig::default()).unwrap();
+        let p = plan(&g, &depth, w, h, &k(), &PlannerConfig::default(), None).unwrap();
         let pos = p.t_base_from_tool.translation.vector;
         // 100 px right of centre at 0.8 m: 0.1333 m along camera x = base x.
         assert!((pos.x - (0.5 + 100.0 * 0.8 / 600.0)).abs() < 1e-9, "{pos}");
@@ -207,12 +303,12 @@ mod tests {
         assert!((x_tool - Vector3::y()).norm() < 1e-9, "{x_tool}");
         let wide = GraspRect { w: 200.0, ..g };
         assert!(matches!(
-            plan(&wide, &depth, w, h, &k(), &PlannerConfig::default()),
+            plan(&wide, &depth, w, h, &k(), &PlannerConfig::default(), None),
             Err(PlanError::TooWide { .. })
         ));
         depth.iter_mut().for_each(|d| *d = 0);
         assert!(matches!(
-            plan(&g, &depth, w, h, &k(), &PlannerConfig::default()),
+            plan(&g, &depth, w, h, &k(), &PlannerConfig::default(), None),
             Err(PlanError::NoDepth { .. })
         ));
     }
