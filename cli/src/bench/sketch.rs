@@ -40,6 +40,53 @@ fn bench_sketch() -> Sketch {
     Sketch::new(strokes)
 }
 
+/// This core's f32 FMA throughput in GFLOP/s: ten independent 8-lane FMA chains in registers (no
+/// memory traffic), the ceiling any GEMM on one core can reach. `None` without AVX2 + FMA.
+fn fma_peak_gflops() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            const ROUNDS: usize = 200_000;
+            let mut runs: Vec<f64> = (0..7)
+                .map(|_| {
+                    let t = Instant::now();
+                    // SAFETY: the CPU features the function needs were detected just above.
+                    std::hint::black_box(unsafe { fma_chains(ROUNDS) });
+                    t.elapsed().as_secs_f64()
+                })
+                .collect();
+            runs.sort_by(f64::total_cmp);
+            // 10 chains × 8 lanes × 2 FLOP per FMA.
+            return Some((ROUNDS * 10 * 16) as f64 / runs[0] / 1e9);
+        }
+    }
+    None
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_chains(rounds: usize) -> f32 {
+    use std::arch::x86_64::*;
+    // Opaque inputs, so the compiler cannot fold the chains.
+    let a = _mm256_set1_ps(std::hint::black_box(0.999_9));
+    let b = _mm256_set1_ps(std::hint::black_box(1e-4));
+    let mut acc = [_mm256_set1_ps(std::hint::black_box(1.0)); 10];
+    for _ in 0..std::hint::black_box(rounds) {
+        for x in acc.iter_mut() {
+            *x = _mm256_fmadd_ps(*x, a, b);
+        }
+    }
+    let mut sum = _mm256_setzero_ps();
+    for x in acc {
+        sum = _mm256_add_ps(sum, x);
+    }
+    let mut lanes = [0f32; 8];
+    // SAFETY: `lanes` holds 8 f32, what an unaligned 256-bit store writes.
+    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sum) };
+    lanes.iter().sum()
+}
+
 fn median_ms(mut samples: Vec<f64>) -> f64 {
     samples.sort_by(f64::total_cmp);
     samples[samples.len() / 2] * 1e3
@@ -113,6 +160,18 @@ pub fn run(args: Args) -> Result<()> {
         "speed-up {:.1}×; max |fast − reference| = {max_diff:.2e}",
         rm / fm
     );
+    // The roofline: the projection N × 4H × C is most of the work and cannot be skipped.
+    let proj_flop = 2.0 * (n * 4 * h * channels) as f64;
+    match fma_peak_gflops() {
+        Some(peak) => println!(
+            "this core's f32 FMA peak {peak:.1} GFLOP/s (measured, registers only): fast path at \
+             {:.0}% of it; the {:.0} MFLOP projection alone needs ≥ {:.2} ms at peak",
+            100.0 * 2.0 * macs as f64 / (fm * 1e-3) / 1e9 / peak,
+            proj_flop / 1e6,
+            proj_flop / (peak * 1e9) * 1e3
+        ),
+        None => println!("f32 FMA peak: not measured (no AVX2 + FMA on this CPU)"),
+    }
     if n == 256 && args.threads <= 1 {
         let verdict = if fm <= 2.0 { "met" } else { "not met" };
         println!("goal ≤ 2 ms for 256 nodes, 1 thread: {verdict}");
