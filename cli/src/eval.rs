@@ -6,6 +6,7 @@
 use anyhow::{bail, Context};
 use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query};
+use sketchgrasp_world::metrics::matches_any;
 use sketchgrasp_world::metrics::{Metrics, KS};
 use sketchgrasp_world::SketchSplit;
 use std::path::PathBuf;
@@ -100,6 +101,13 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
         Network::load(dir).with_context(|| format!("loading the model in {}", dir.display()))?;
     // Queries come image by image: encode each image once.
     let mut cached: Option<(String, sketchgrasp_model::Tensor)> = None;
+    // Grounding diagnostic: is the top grasp good on *some* object, whatever the sketch asked?
+    let all: std::collections::HashMap<&str, &[Grasp]> = set
+        .images
+        .iter()
+        .map(|i| (i.id.as_str(), i.all_grasps.as_slice()))
+        .collect();
+    let (mut any_hits, mut queries) = (0usize, 0usize);
     let (m, _) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
         if cached.as_ref().is_none_or(|(id, _)| id != q.image_id) {
             let img = image::open(&q.image_path)
@@ -117,8 +125,17 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
             .encode_sketch(&sketch)
             .with_context(|| format!("encoding sketch {}", q.sketch_key_id))?;
         let folded = net.fold_query(&fs)?;
-        Ok(net.detect(fc.view(), &folded, top_k)?)
+        let grasps = net.detect(fc.view(), &folded, top_k)?;
+        queries += 1;
+        let best = grasps.iter().max_by(|a, b| a.score.total_cmp(&b.score));
+        any_hits += best.is_some_and(|g| matches_any(g, all[q.image_id])) as usize;
+        Ok(grasps)
     })?;
+    println!(
+        "top-1 grasp valid on some object of the scene, whatever its category: {:.2}% ({any_hits} of \
+         {queries}); the gap to R@1 is the sketch grounding",
+        100.0 * any_hits as f64 / queries.max(1) as f64
+    );
     Ok(m)
 }
 
