@@ -10,7 +10,7 @@
 //! before rotation), `h` its y extent (the jaw size).
 
 use crate::boxes::{batched_nms, decode, BoxXyxy};
-use sketchgrasp_model::config::RoiHeadConfig;
+use sketchgrasp_model::config::{RoiDecode, RoiHeadConfig};
 use sketchgrasp_model::grasp::{class_to_angle, Grasp};
 
 /// Smallest side a decoded rectangle may have, in pixels (torchvision's `remove_small_boxes(1e-2)`).
@@ -63,7 +63,14 @@ pub fn decode_grasps(
     debug_assert_eq!(box_deltas.len(), proposals.len() * 4 * k);
     let mut cands = Vec::new();
     for (i, p) in proposals.iter().enumerate() {
-        let probs = softmax(&class_logits[i * k..(i + 1) * k]);
+        let mut probs = softmax(&class_logits[i * k..(i + 1) * k]);
+        if cfg.decode == RoiDecode::BestClass {
+            // One candidate: the best orientation carries the ROI's whole foreground probability.
+            let best = (1..k).fold(1, |b, c| if probs[c] > probs[b] { c } else { b });
+            let fg = 1.0 - probs[0];
+            probs.iter_mut().skip(1).for_each(|p| *p = 0.0);
+            probs[best] = fg;
+        }
         for (c, &score) in probs.iter().enumerate().skip(1) {
             // NaN scores (broken weights) are dropped too.
             if score.is_nan() || score <= cfg.score_threshold {
@@ -90,7 +97,10 @@ pub fn decode_grasps(
     }
     let rects: Vec<BoxXyxy> = cands.iter().map(|c| c.rect).collect();
     let scores: Vec<f32> = cands.iter().map(|c| c.score).collect();
-    let labels: Vec<usize> = cands.iter().map(|c| c.class).collect();
+    let labels: Vec<usize> = match cfg.decode {
+        RoiDecode::PerClass => cands.iter().map(|c| c.class).collect(),
+        RoiDecode::BestClass => vec![1; cands.len()],
+    };
     let keep = batched_nms(&rects, &scores, &labels, cfg.nms_threshold);
     keep.into_iter()
         .take(cfg.detections_per_image.min(top_k))
@@ -161,6 +171,55 @@ mod tests {
             decode_grasps(&cfg, &proposals, &logits, &deltas, 640.0, 480.0, 1),
             vec![g0]
         );
+    }
+
+    #[test]
+    fn best_class_decode_scores_rois_by_foreground_and_suppresses_across_classes() {
+        let mut cfg = ModelConfig::paper().roi_head;
+        let k = cfg.num_classes;
+        let proposals = [
+            BoxXyxy::new(100.0, 100.0, 140.0, 120.0),
+            BoxXyxy::new(300.0, 100.0, 340.0, 120.0),
+            BoxXyxy::new(301.0, 100.0, 341.0, 120.0),
+        ];
+        let deltas = vec![0.0; 3 * 4 * k];
+        // ROI 0: foreground spread over bins 4, 5, 6 (5 the largest); ROI 1: one bin, half
+        // background; ROI 2 overlaps ROI 1 with another best bin and less foreground.
+        let mut logits = vec![0.0; 3 * k];
+        logits[0] = -10.0;
+        logits[4] = 3.0;
+        logits[5] = 3.5;
+        logits[6] = 3.0;
+        logits[k] = 5.0;
+        logits[k + 9] = 5.0;
+        logits[2 * k] = 6.0;
+        logits[2 * k + 3] = 5.0;
+        let reference = |row: &[f32]| -> (usize, f32) {
+            // Literal: the probabilities, the best foreground bin, 1 − p(background).
+            let e: Vec<f64> = row.iter().map(|&l| (l as f64).exp()).collect();
+            let z: f64 = e.iter().sum();
+            let best = (1..k).max_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap();
+            (best, (1.0 - e[0] / z) as f32)
+        };
+        cfg.decode = RoiDecode::BestClass;
+        let g = decode_grasps(&cfg, &proposals, &logits, &deltas, 640.0, 480.0, 10);
+        assert_eq!(
+            g.len(),
+            2,
+            "ROI 2 is suppressed by ROI 1 across classes: {g:?}"
+        );
+        let (c0, s0) = reference(&logits[..k]);
+        let (c1, s1) = reference(&logits[k..2 * k]);
+        assert_eq!((g[0].x, g[0].theta_deg), (120.0, class_to_angle(c0)));
+        assert!((g[0].score - s0).abs() < 1e-5, "{} vs {s0}", g[0].score);
+        assert_eq!((g[1].x, g[1].theta_deg), (320.0, class_to_angle(c1)));
+        assert!((g[1].score - s1).abs() < 1e-5);
+        // The paper's per-class decode ranks the single-bin ROI first instead and keeps the
+        // overlapping ROI of another class.
+        cfg.decode = RoiDecode::PerClass;
+        let g = decode_grasps(&cfg, &proposals, &logits, &deltas, 640.0, 480.0, 10);
+        assert_eq!(g[0].x, 320.0);
+        assert!(g.iter().any(|x| x.x == 321.0));
     }
 
     #[test]

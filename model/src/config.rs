@@ -185,6 +185,23 @@ pub struct RoiHeadConfig {
     pub nms_threshold: f32,
     /// Detections kept per image after ranking.
     pub detections_per_image: usize,
+    /// How ROIs become scored grasps (default `per_class`, the paper's decode).
+    #[serde(default)]
+    pub decode: RoiDecode,
+}
+
+/// The ROI head's decode.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RoiDecode {
+    /// Every (ROI, orientation class) pair is a candidate scored by that class's probability;
+    /// NMS per class (torchvision's Faster R-CNN decode).
+    #[default]
+    PerClass,
+    /// One candidate per ROI: its most likely orientation, scored by the ROI's foreground
+    /// probability 1 − p(background); class-agnostic NMS. Neighbouring 10° bins split the
+    /// probability of one grasp, so this ranks ROIs by "is a grasp" rather than by a bin's share.
+    BestClass,
 }
 
 impl ModelConfig {
@@ -226,6 +243,7 @@ impl ModelConfig {
                 score_threshold: 0.05,
                 nms_threshold: 0.3,
                 detections_per_image: 100,
+                decode: RoiDecode::PerClass,
             },
         }
     }

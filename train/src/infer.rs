@@ -10,6 +10,7 @@ use crate::graph::SketchGraph;
 use crate::net::{softmax_last, Network};
 use crate::trainer::proposals;
 use candle_core::Tensor;
+use sketchgrasp_model::config::RoiDecode;
 use sketchgrasp_model::grasp::{class_to_angle, Grasp};
 
 /// Every intermediate of one forward pass, for parity checks.
@@ -68,9 +69,21 @@ pub fn detect_with_features(
     if !props.is_empty() {
         let feats = net.roi_features(&f)?;
         let (cls, bbox) = net.roi_head(&feats, fh, fw, &props)?;
-        let probs: Vec<Vec<f32>> = softmax_last(&cls)?.to_vec2()?;
+        let mut probs: Vec<Vec<f32>> = softmax_last(&cls)?.to_vec2()?;
         let bbox: Vec<Vec<f32>> = bbox.to_vec2()?;
         let h = &net.config.roi_head;
+        let best_class = h.decode == RoiDecode::BestClass;
+        if best_class {
+            // The runtime's best-class decode: one candidate per ROI at its best orientation,
+            // scored 1 − p(background).
+            for row in &mut probs {
+                let best = (1..row.len()).fold(1, |b, c| if row[c] > row[b] { c } else { b });
+                let fg = 1.0 - row[0];
+                row.iter_mut().skip(1).for_each(|p| *p = 0.0);
+                row[best] = fg;
+            }
+        }
+        let mut candidates: Vec<(BoxF, f32, usize)> = Vec::new();
         for c in 1..h.num_classes {
             let mut cand = Vec::new();
             let mut scores = Vec::new();
@@ -86,17 +99,22 @@ pub fn detect_with_features(
                     scores.push(s);
                 }
             }
+            if best_class {
+                // NMS across classes below.
+                candidates.extend(cand.into_iter().zip(scores).map(|(b, s)| (b, s, c)));
+                continue;
+            }
             let order = boxes::argsort_desc(&scores);
             for k in boxes::nms(&cand, &order, h.nms_threshold, usize::MAX) {
-                let b = cand[k];
-                grasps.push(Grasp {
-                    x: 0.5 * (b[0] + b[2]),
-                    y: 0.5 * (b[1] + b[3]),
-                    w: b[2] - b[0],
-                    h: b[3] - b[1],
-                    theta_deg: class_to_angle(c),
-                    score: scores[k],
-                });
+                grasps.push(grasp_of(&cand[k], scores[k], c));
+            }
+        }
+        if best_class {
+            let rects: Vec<BoxF> = candidates.iter().map(|c| c.0).collect();
+            let scores: Vec<f32> = candidates.iter().map(|c| c.1).collect();
+            let order = boxes::argsort_desc(&scores);
+            for k in boxes::nms(&rects, &order, h.nms_threshold, usize::MAX) {
+                grasps.push(grasp_of(&rects[k], scores[k], candidates[k].2));
             }
         }
         grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
@@ -111,4 +129,15 @@ pub fn detect_with_features(
         grasps,
         feature_size: (fh, fw),
     })
+}
+
+fn grasp_of(b: &BoxF, score: f32, class: usize) -> Grasp {
+    Grasp {
+        x: 0.5 * (b[0] + b[2]),
+        y: 0.5 * (b[1] + b[3]),
+        w: b[2] - b[0],
+        h: b[3] - b[1],
+        theta_deg: class_to_angle(class),
+        score,
+    }
 }

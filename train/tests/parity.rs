@@ -2,7 +2,7 @@
 //! agree on Fc, Fs, the RPN outputs and the final grasps, within 1e-4 relative.
 
 use candle_core::Tensor;
-use sketchgrasp_model::config::{ModelConfig, TrunkConfig};
+use sketchgrasp_model::config::{ModelConfig, RoiDecode, TrunkConfig};
 use sketchgrasp_sketch::{preprocess, PreprocessConfig, Sketch, Stroke};
 use sketchgrasp_train::net::Network;
 use sketchgrasp_train::{infer, trainer, world_data};
@@ -69,7 +69,17 @@ fn max_rel(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn candle_and_runtime_agree() {
-    let cfg = small_config();
+    agree(RoiDecode::PerClass);
+}
+
+#[test]
+fn candle_and_runtime_agree_with_the_best_class_decode() {
+    agree(RoiDecode::BestClass);
+}
+
+fn agree(decode: RoiDecode) {
+    let mut cfg = small_config();
+    cfg.roi_head.decode = decode;
     let net = Network::new(&cfg, 7).unwrap();
     randomised(&net);
     let dir = tempfile::tempdir().unwrap();
