@@ -9,6 +9,7 @@
 //! hyper-parameters) and `eval.json` (testA / testB at the end).
 
 use crate::data::DataSource;
+use crate::dataset_data::DatasetSource;
 use crate::net::Network;
 use crate::toy::ToySource;
 use crate::trainer::{self, TrainConfig};
@@ -22,7 +23,9 @@ use std::path::PathBuf;
 /// Arguments of `sketchgrasp train`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Training data: `synthetic:SEED` (scenes generated on the fly) or `toy:SEED`.
+    /// Training data: `synthetic:SEED` (scenes generated on the fly), a VMRD-layout dataset
+    /// directory (e.g. from `sketchgrasp world generate`; its `trainval` images and train
+    /// sketches), or `toy:SEED`.
     #[arg(long)]
     data: String,
     /// The architecture (`model.toml`); its `input` size is the training image size.
@@ -44,15 +47,19 @@ pub struct Args {
     threads: usize,
     #[arg(long, default_value_t = 0.01)]
     lr: f64,
-    /// Multiply the learning rate by 0.75 every this many iterations.
+    /// Multiply the learning rate by --lr-gamma every this many iterations.
     #[arg(long, default_value_t = 2000)]
     lr_step: u64,
+    /// The step schedule's factor.
+    #[arg(long, default_value_t = 0.75)]
+    lr_gamma: f64,
     #[arg(long, default_value_t = 500)]
     checkpoint_every: u64,
     /// Seed of the weight initialisation and the sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Evaluation scenes per test split at the end (0 skips the evaluation).
+    /// Evaluation scenes per test split at the end (0 skips the evaluation); a dataset
+    /// directory is evaluated on its `test` image set instead.
     #[arg(long, default_value_t = 200)]
     eval_scenes: usize,
     /// ROI head samples per query (the paper's 512; fewer is much cheaper on a CPU).
@@ -75,6 +82,7 @@ pub struct Args {
 
 enum Data {
     World(WorldSource),
+    Dataset(DatasetSource, PathBuf),
     Toy(ToySource),
 }
 
@@ -83,41 +91,66 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.threads == 0 {
         bail!("--threads must be at least 1");
     }
+    if !(args.lr_gamma.is_finite() && args.lr_gamma > 0.0) {
+        bail!(
+            "--lr-gamma must be a positive number, got {}",
+            args.lr_gamma
+        );
+    }
     // candle's CPU kernels size their thread pools from this variable.
     std::env::set_var("RAYON_NUM_THREADS", args.threads.to_string());
     let config = ModelConfig::load(&args.config)?;
-    let (kind, seed) = args.data.split_once(':').with_context(|| {
-        format!(
-            "--data `{}`: expected synthetic:SEED or toy:SEED",
-            args.data
-        )
-    })?;
-    let seed: u64 = seed
-        .parse()
-        .with_context(|| format!("--data `{}`: SEED must be an integer", args.data))?;
     let (w, h) = (config.input.width, config.input.height);
-    let mut data = match kind {
-        "synthetic" => Data::World(WorldSource::new(
-            sketchgrasp_world::SceneConfig::with_size(w as u32, h as u32),
-            seed,
+    let as_dir = PathBuf::from(&args.data);
+    let mut data = if as_dir.is_dir() {
+        let d = DatasetSource::open(
+            &as_dir,
+            args.seed,
             args.sketches_per_class,
             &config.sketch,
-        )),
-        "toy" => Data::Toy(ToySource {
-            width: w,
-            height: h,
-            seed,
-        }),
-        other => bail!(
-            "--data `{other}:…`: unknown source (synthetic:SEED or toy:SEED; datasets on disk \
-             are not supported by training yet)"
-        ),
+            w,
+            h,
+        )
+        .with_context(|| format!("--data {}", as_dir.display()))?;
+        eprintln!(
+            "training on {} ({} trainval images)",
+            as_dir.display(),
+            d.num_images()
+        );
+        Data::Dataset(d, as_dir)
+    } else {
+        let (kind, seed) = args.data.split_once(':').with_context(|| {
+            format!(
+                "--data `{}`: not a directory, and not synthetic:SEED or toy:SEED",
+                args.data
+            )
+        })?;
+        let seed: u64 = seed
+            .parse()
+            .with_context(|| format!("--data `{}`: SEED must be an integer", args.data))?;
+        match kind {
+            "synthetic" => Data::World(WorldSource::new(
+                sketchgrasp_world::SceneConfig::with_size(w as u32, h as u32),
+                seed,
+                args.sketches_per_class,
+                &config.sketch,
+            )),
+            "toy" => Data::Toy(ToySource {
+                width: w,
+                height: h,
+                seed,
+            }),
+            other => bail!(
+                "--data `{other}:…`: unknown source (synthetic:SEED, toy:SEED or a dataset directory)"
+            ),
+        }
     };
     let cfg = TrainConfig {
         iterations: args.iterations,
         seed: args.seed,
         lr: args.lr,
         lr_step: args.lr_step,
+        lr_gamma: args.lr_gamma,
         checkpoint_every: args.checkpoint_every.max(1),
         roi_batch: args.roi_batch.max(1),
         queries_per_image: args.queries_per_image.max(1),
@@ -176,6 +209,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let source: &mut dyn DataSource = match &mut data {
         Data::World(w) => w,
+        Data::Dataset(d, _) => d,
         Data::Toy(t) => t,
     };
     let fresh = !(args.resume && args.out.join(trainer::STATE_FILE).exists());
@@ -209,9 +243,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn evaluate(net: &Network, data: &Data, args: &Args) -> anyhow::Result<()> {
-    let Data::World(world) = data else {
-        return Ok(());
-    };
     if args.eval_scenes == 0 {
         return Ok(());
     }
@@ -221,7 +252,11 @@ fn evaluate(net: &Network, data: &Data, args: &Args) -> anyhow::Result<()> {
         sketchgrasp_world::SketchSplit::TestA,
         sketchgrasp_world::SketchSplit::TestB,
     ] {
-        let r = world_eval::evaluate(net, world, split, args.eval_scenes)?;
+        let r = match data {
+            Data::World(world) => world_eval::evaluate(net, world, split, args.eval_scenes)?,
+            Data::Dataset(_, root) => world_eval::evaluate_dataset(net, root, split)?,
+            Data::Toy(_) => return Ok(()),
+        };
         let m = &r.metrics;
         println!(
             "{:<6} {:>7}  {:.3}  {:.3}  {:.3}  {:.3}  {:.3}  {:.3}",

@@ -17,6 +17,7 @@
 pub mod boxes;
 pub mod cli;
 pub mod data;
+pub mod dataset_data;
 pub mod error;
 pub mod eval;
 pub mod graph;

@@ -341,3 +341,66 @@ fn sketch_pretraining_separates_classes_and_touches_only_the_sketch_encoder() {
         "the toy world has no labelled sketches"
     );
 }
+
+fn written_dataset(width: u32, height: u32) -> tempfile::TempDir {
+    use sketchgrasp_world::dataset::{write_dataset, DatasetConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = DatasetConfig {
+        scenes: 6,
+        seed: 11,
+        scene: sketchgrasp_world::SceneConfig::with_size(width, height),
+        test_fraction: 0.34,
+        sketches: [12, 3, 3],
+    };
+    write_dataset(dir.path(), &cfg, |_| {}).unwrap();
+    dir
+}
+
+#[test]
+fn trains_from_a_dataset_directory_written_by_world_generate() {
+    use sketchgrasp_train::dataset_data::DatasetSource;
+    use sketchgrasp_world::SketchSplit;
+    let data = written_dataset(96, 64);
+    let config = tiny_config();
+    let mut source = DatasetSource::open(data.path(), 0, Some(10), &config.sketch, 96, 64).unwrap();
+    assert_eq!(source.num_images(), 4, "6 scenes, 2 of them test");
+    let sample = source.sample(0).unwrap();
+    assert_eq!((sample.width, sample.height), (96, 64));
+    assert!(!sample.queries.is_empty());
+    assert!(sample.queries.iter().all(|q| !q.grasps.is_empty()));
+    // Few-shot: at most 10 sketches per category reach pretraining batches.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let batch = source.sketch_batch(&mut rng, 3).unwrap().unwrap();
+    assert!(!batch.is_empty() && batch.len() % 3 == 0);
+
+    let out = tempfile::tempdir().unwrap();
+    let net = Network::new(&config, 2).unwrap();
+    let last = trainer::train(
+        &net,
+        &mut source,
+        &tiny_train(3),
+        out.path(),
+        false,
+        &mut |_| {},
+    )
+    .unwrap()
+    .unwrap();
+    assert_eq!(last.iteration, 3);
+    assert!(last.loss.total.is_finite());
+    let r = sketchgrasp_train::world_eval::evaluate_dataset(&net, data.path(), SketchSplit::TestA)
+        .unwrap();
+    assert_eq!(r.scenes, 2);
+    assert!(r.metrics.queries > 0);
+}
+
+#[test]
+fn a_dataset_of_another_image_size_is_refused_by_name() {
+    use sketchgrasp_train::dataset_data::DatasetSource;
+    let data = written_dataset(64, 48);
+    let config = tiny_config();
+    let mut source = DatasetSource::open(data.path(), 0, None, &config.sketch, 96, 64).unwrap();
+    let err = source.sample(0).unwrap_err().to_string();
+    assert!(err.contains("64×48") && err.contains("96×64"), "{err}");
+    let missing = DatasetSource::open(&data.path().join("nope"), 0, None, &config.sketch, 96, 64);
+    assert!(missing.is_err());
+}
