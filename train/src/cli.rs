@@ -1,9 +1,11 @@
 //! The `sketchgrasp train` command (also the `sketchgrasp-train` binary): train the network with
 //! candle and write the files the runtime loads.
 //!
-//! Data is generated on the fly: `--data synthetic:SEED` draws synthetic-world scenes and
-//! train-split sketches from SEED (what a CPU run wants: no dataset on disk); `--data toy:SEED` is
-//! a tiny stand-in world for smoke runs. `--out` receives `model.toml` + `model.safetensors` (the
+//! Data: `--data synthetic:SEED` draws synthetic-world scenes and train-split sketches from SEED
+//! on the fly (what a CPU run wants: no dataset on disk); `--data DIR` reads a VMRD-layout dataset
+//! (`sketchgrasp world generate` writes one); `--data toy:SEED` is a tiny stand-in world for smoke
+//! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier.
+//! `--out` receives `model.toml` + `model.safetensors` (the
 //! runtime's pair), `checkpoint.safetensors` + `checkpoint.json` (resume state, every
 //! `--checkpoint-every` iterations), `train_log.jsonl` (one line per iteration), `train.json` (the
 //! hyper-parameters) and `eval.json` (testA / testB at the end).
