@@ -14,7 +14,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sketchgrasp_model::config::SketchEncoderConfig;
-use sketchgrasp_sketch::{preprocess, PreprocessConfig, Sketch, Stroke};
+use sketchgrasp_sketch::{PreprocessConfig, Sketch, Stroke};
 use sketchgrasp_world::{generate_sketch, Category, Scene, SceneConfig, SketchSplit};
 
 /// Seeds of evaluation scenes live here, never reached by training scenes.
@@ -36,18 +36,13 @@ pub fn sketch_graph(
 ) -> Result<SketchGraph> {
     let strokes = generate_sketch(category, split, index);
     let sketch = Sketch::new(strokes.into_iter().map(Stroke::new).collect());
-    let g = preprocess(&sketch, pre).map_err(|e| {
+    crate::dataset_data::graph_of(&sketch, pre).map_err(|e| {
         TrainError::Data(format!(
             "sketch {} {} #{index}: {e}",
             category.name(),
             split.name()
         ))
-    })?;
-    let nb = g.neighbours();
-    let neighbours = (0..g.num_nodes())
-        .map(|i| nb.of(i).iter().map(|&j| j as usize).collect())
-        .collect();
-    SketchGraph::from_parts(g.nodes.clone(), neighbours)
+    })
 }
 
 /// A scene and one query per category present (that has grasps), with `split` sketches.
