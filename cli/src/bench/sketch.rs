@@ -68,19 +68,28 @@ fn fma_peak_gflops() -> Option<f64> {
 #[target_feature(enable = "avx2,fma")]
 unsafe fn fma_chains(rounds: usize) -> f32 {
     use std::arch::x86_64::*;
-    // Opaque inputs, so the compiler cannot fold the chains.
+    // Opaque inputs, so the compiler cannot fold the chains; ten named accumulators (not an
+    // array) so they stay in registers.
     let a = _mm256_set1_ps(std::hint::black_box(0.999_9));
     let b = _mm256_set1_ps(std::hint::black_box(1e-4));
-    let mut acc = [_mm256_set1_ps(std::hint::black_box(1.0)); 10];
+    let x = _mm256_set1_ps(std::hint::black_box(1.0));
+    let (mut c0, mut c1, mut c2, mut c3, mut c4) = (x, x, x, x, x);
+    let (mut c5, mut c6, mut c7, mut c8, mut c9) = (x, x, x, x, x);
     for _ in 0..std::hint::black_box(rounds) {
-        for x in acc.iter_mut() {
-            *x = _mm256_fmadd_ps(*x, a, b);
-        }
+        c0 = _mm256_fmadd_ps(c0, a, b);
+        c1 = _mm256_fmadd_ps(c1, a, b);
+        c2 = _mm256_fmadd_ps(c2, a, b);
+        c3 = _mm256_fmadd_ps(c3, a, b);
+        c4 = _mm256_fmadd_ps(c4, a, b);
+        c5 = _mm256_fmadd_ps(c5, a, b);
+        c6 = _mm256_fmadd_ps(c6, a, b);
+        c7 = _mm256_fmadd_ps(c7, a, b);
+        c8 = _mm256_fmadd_ps(c8, a, b);
+        c9 = _mm256_fmadd_ps(c9, a, b);
     }
-    let mut sum = _mm256_setzero_ps();
-    for x in acc {
-        sum = _mm256_add_ps(sum, x);
-    }
+    let sum = [c1, c2, c3, c4, c5, c6, c7, c8, c9]
+        .into_iter()
+        .fold(c0, |s, c| _mm256_add_ps(s, c));
     let mut lanes = [0f32; 8];
     // SAFETY: `lanes` holds 8 f32, what an unaligned 256-bit store writes.
     unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sum) };
