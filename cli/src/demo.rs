@@ -683,6 +683,19 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
 }
 
 /// p50/p90/p99/max in milliseconds per stage.
+/// The latency table as JSON: `{"<stage>": {"p50", "p90", "p99", "max"}, ...}`.
+pub fn latency_json(table: &[(String, [f64; 4])]) -> serde_json::Map<String, serde_json::Value> {
+    table
+        .iter()
+        .map(|(n, v)| {
+            (
+                n.clone(),
+                serde_json::json!({"p50": v[0], "p90": v[1], "p99": v[2], "max": v[3]}),
+            )
+        })
+        .collect()
+}
+
 pub fn latency_table(results: &[FrameResult]) -> Vec<(String, [f64; 4])> {
     let mut hists: BTreeMap<&'static str, hdrhistogram::Histogram<u64>> = BTreeMap::new();
     for r in results {
@@ -813,15 +826,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 })
             })
             .collect();
-        let latency: serde_json::Map<String, serde_json::Value> = table
-            .iter()
-            .map(|(n, v)| {
-                (
-                    n.clone(),
-                    serde_json::json!({"p50": v[0], "p90": v[1], "p99": v[2], "max": v[3]}),
-                )
-            })
-            .collect();
+        let latency = latency_json(&table);
         let doc =
             serde_json::json!({"frames": frames, "hit_rate": hit_rate, "latency_ms": latency});
         std::fs::write(path, serde_json::to_string_pretty(&doc)?)

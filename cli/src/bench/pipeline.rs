@@ -78,15 +78,7 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     if let Some(path) = &args.json {
-        let latency: serde_json::Map<String, serde_json::Value> = table
-            .iter()
-            .map(|(n, v)| {
-                (
-                    n.clone(),
-                    serde_json::json!({"p50": v[0], "p90": v[1], "p99": v[2], "max": v[3]}),
-                )
-            })
-            .collect();
+        let latency = demo::latency_json(&table);
         let doc = serde_json::json!({
             "width": args.width,
             "height": args.height,
