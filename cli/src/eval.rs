@@ -108,6 +108,7 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
         .map(|i| (i.id.as_str(), i.all_grasps.as_slice()))
         .collect();
     let (mut any_hits, mut queries) = (0usize, 0usize);
+    let mut misses = MissKinds::default();
     let (m, _) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
         if cached.as_ref().is_none_or(|(id, _)| id != q.image_id) {
             let img = image::open(&q.image_path)
@@ -129,6 +130,11 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
         queries += 1;
         let best = grasps.iter().max_by(|a, b| a.score.total_cmp(&b.score));
         any_hits += best.is_some_and(|g| matches_any(g, all[q.image_id])) as usize;
+        let image = set.images.iter().find(|i| i.id == q.image_id);
+        let target = image.and_then(|i| i.by_category.get(&q.category));
+        if let (Some(g), Some(target)) = (best, target) {
+            misses.count(g, target, all[q.image_id]);
+        }
         Ok(grasps)
     })?;
     println!(
@@ -136,7 +142,60 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
          {queries}); the gap to R@1 is the sketch grounding",
         100.0 * any_hits as f64 / queries.max(1) as f64
     );
+    misses.print(queries);
     Ok(m)
+}
+
+/// Why a top-1 grasp failed, first matching reason wins.
+#[derive(Default)]
+struct MissKinds {
+    /// Overlaps a target grasp (Jaccard > 0.25) at the wrong angle.
+    angle: usize,
+    /// Right angle on the target, but too little overlap with any of its grasps.
+    position: usize,
+    /// A valid grasp, but on an object of another category.
+    other_object: usize,
+    /// Overlaps some ground-truth grasp, but matches none.
+    near_grasp: usize,
+    /// Overlaps no ground-truth grasp at all: background, or an unannotated part of an object.
+    elsewhere: usize,
+}
+
+impl MissKinds {
+    fn count(&mut self, g: &Grasp, target: &[Grasp], all: &[Grasp]) {
+        use sketchgrasp_model::grasp::angle_difference_deg;
+        use sketchgrasp_world::metrics::JACCARD_THRESHOLD as J;
+        use sketchgrasp_world::metrics::{jaccard, ANGLE_THRESHOLD_DEG};
+        if matches_any(g, target) {
+            return;
+        }
+        let angle_ok =
+            |t: &Grasp| angle_difference_deg(g.theta_deg, t.theta_deg) < ANGLE_THRESHOLD_DEG;
+        if target.iter().any(|t| jaccard(g, t) > J) {
+            self.angle += 1;
+        } else if target.iter().any(|t| angle_ok(t) && jaccard(g, t) > 0.0) {
+            self.position += 1;
+        } else if matches_any(g, all) {
+            self.other_object += 1;
+        } else if all.iter().any(|t| jaccard(g, t) > 0.0) {
+            self.near_grasp += 1;
+        } else {
+            self.elsewhere += 1;
+        }
+    }
+    fn print(&self, queries: usize) {
+        let pct = |n: usize| 100.0 * n as f64 / queries.max(1) as f64;
+        println!(
+            "top-1 misses, % of queries: wrong angle on the target {:.1}, right angle but off \
+             position {:.1}, valid on another object {:.1}, overlapping a grasp but matching none {:.1}, overlapping \
+             no grasp {:.1}",
+            pct(self.angle),
+            pct(self.position),
+            pct(self.other_object),
+            pct(self.near_grasp),
+            pct(self.elsewhere)
+        );
+    }
 }
 
 fn print_table(split: SketchSplit, method: &str, m: &Metrics) {

@@ -107,10 +107,13 @@ pub struct RoiTargets {
 }
 
 /// Sample ROIs from `proposals` plus the ground-truth boxes themselves (Faster R-CNN adds them so
-/// the head sees perfect foreground early in training).
+/// the head sees perfect foreground early in training). `hard_negatives` (the other objects'
+/// grasp boxes) are background that is always kept, up to half the background quota, unless one
+/// overlaps a target grasp as foreground would: they teach the head which object the sketch means.
 #[allow(clippy::too_many_arguments)]
 pub fn roi_targets(
     proposals: &[BoxF],
+    hard_negatives: &[BoxF],
     gts: &[BoxF],
     gt_classes: &[u32],
     batch: usize,
@@ -131,7 +134,16 @@ pub fn roi_targets(
     fg.shuffle(rng);
     bg.shuffle(rng);
     fg.truncate((batch as f32 * fg_fraction) as usize);
-    bg.truncate(batch - fg.len());
+    let bg_quota = batch - fg.len();
+    let mut hard: Vec<BoxF> = hard_negatives
+        .iter()
+        .zip(best_match(hard_negatives, gts))
+        .filter(|(_, m)| m.1 < fg_iou)
+        .map(|(b, _)| *b)
+        .collect();
+    hard.shuffle(rng);
+    hard.truncate(bg_quota / 2);
+    bg.truncate(bg_quota - hard.len());
     let mut out = RoiTargets {
         rois: Vec::new(),
         classes: Vec::new(),
@@ -150,6 +162,10 @@ pub fn roi_targets(
     for &i in &bg {
         out.classes.push(0);
         out.rois.push(cands[i]);
+    }
+    for b in hard {
+        out.classes.push(0);
+        out.rois.push(b);
     }
     out
 }
@@ -196,6 +212,7 @@ mod tests {
         let props = vec![[11.0, 10.0, 51.0, 20.0], [200.0, 200.0, 220.0, 210.0]];
         let t = roi_targets(
             &props,
+            &[],
             &gts,
             &[7],
             512,
@@ -208,5 +225,69 @@ mod tests {
         assert_eq!(t.fg_rows.len(), 2);
         assert_eq!(t.fg_classes, vec![7, 7]);
         assert_eq!(t.classes.iter().filter(|&&c| c == 0).count(), 1);
+    }
+
+    #[test]
+    fn other_objects_grasps_are_kept_as_background() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let gts = vec![[10.0, 10.0, 50.0, 20.0]];
+        // Plenty of easy background, so random sampling alone would rarely pick the hard ones.
+        let props: Vec<BoxF> = (0..400)
+            .map(|i| {
+                let x = 100.0 + (i % 20) as f32 * 10.0;
+                let y = 100.0 + (i / 20) as f32 * 6.0;
+                [x, y, x + 12.0, y + 8.0]
+            })
+            .collect();
+        // Two other objects' grasps, and one that coincides with the target's grasp (not a
+        // negative: it must not be labelled background).
+        let hard = vec![
+            [60.0, 10.0, 90.0, 20.0],
+            [10.0, 40.0, 40.0, 52.0],
+            [10.0, 10.0, 50.0, 20.0],
+        ];
+        let t = roi_targets(
+            &props,
+            &hard,
+            &gts,
+            &[3],
+            16,
+            0.25,
+            0.5,
+            &[1.0; 4],
+            &mut rng,
+        );
+        assert_eq!(t.rois.len(), 16);
+        for h in &hard[..2] {
+            let row = t
+                .rois
+                .iter()
+                .position(|r| r == h)
+                .expect("hard negative sampled");
+            assert_eq!(t.classes[row], 0);
+        }
+        for (r, &c) in t.rois.iter().zip(&t.classes) {
+            if iou(r, &gts[0]) >= 0.5 {
+                assert_eq!(c, 3, "a box on the target grasp labelled {c}");
+            }
+        }
+        // At most half the background quota goes to hard negatives.
+        let few = roi_targets(
+            &props,
+            &hard[..2],
+            &gts,
+            &[3],
+            4,
+            0.25,
+            0.5,
+            &[1.0; 4],
+            &mut rng,
+        );
+        let kept = few.rois.iter().filter(|r| hard[..2].contains(r)).count();
+        assert_eq!(few.rois.len(), 4);
+        assert!(
+            kept <= 1,
+            "{kept} hard negatives in a background quota of 3"
+        );
     }
 }

@@ -52,6 +52,10 @@ pub struct TrainConfig {
     /// the detection loss; 0 trains end to end from the start.
     #[serde(default)]
     pub sketch_pretrain_steps: u64,
+    /// Add the other objects' ground-truth grasp boxes to each query's ROI batch as background
+    /// (hard negatives for the sketch grounding). Off in runs made before this option.
+    #[serde(default)]
+    pub roi_other_negatives: bool,
 }
 
 impl Default for TrainConfig {
@@ -80,6 +84,7 @@ impl Default for TrainConfig {
             checkpoint_every: 500,
             augment: Augment::default(),
             sketch_pretrain_steps: 0,
+            roi_other_negatives: true,
         }
     }
 }
@@ -195,6 +200,18 @@ pub fn scene_loss(
         let f = net.fuse(&fc, &fs.get(qi)?)?;
         let rpn = net.rpn(&f)?;
         let gts: Vec<BoxF> = q.grasps.iter().map(grasp_box).collect();
+        // The other objects' grasps: background for this query (all queries of the scene, also
+        // those beyond `queries_per_image`).
+        let others: Vec<BoxF> = if cfg.roi_other_negatives {
+            sample
+                .queries
+                .iter()
+                .filter(|o| !std::ptr::eq(*o, *q))
+                .flat_map(|o| o.grasps.iter().map(grasp_box))
+                .collect()
+        } else {
+            Vec::new()
+        };
         let gt_classes: Vec<u32> = q
             .grasps
             .iter()
@@ -244,6 +261,7 @@ pub fn scene_loss(
         );
         let rt = roi_targets(
             &props,
+            &others,
             &gts,
             &gt_classes,
             cfg.roi_batch,
