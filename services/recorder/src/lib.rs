@@ -301,20 +301,22 @@ pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = 0u64;
     // A periodic chunk flush bounds what a killed recorder loses to about a second.
     let flush_every = Duration::from_secs(1);
+    let mut record = |port: &Port, writer: &mut McapWriter| -> anyhow::Result<()> {
+        port.drain(&mut batch, &mut bad)?;
+        let now = clock.now();
+        for (msg, publish) in batch.drain(..) {
+            writer.write(&msg, now, publish)?;
+            written += 1;
+        }
+        for e in bad.drain(..) {
+            eprintln!("[recorder] skipped a bad message: {e}");
+            writer.write(&log_line(&clock, LogLevel::Warning, e), now, now)?;
+        }
+        Ok(())
+    };
     let exit = rt.run(&attachments, Some(flush_every), |wake| {
         let result = match wake {
-            Wake::Input(i) => ports[i].drain(&mut batch, &mut bad).and_then(|()| {
-                let now = clock.now();
-                for (msg, publish) in batch.drain(..) {
-                    writer.write(&msg, now, publish)?;
-                    written += 1;
-                }
-                for e in bad.drain(..) {
-                    eprintln!("[recorder] skipped a bad message: {e}");
-                    writer.write(&log_line(&clock, LogLevel::Warning, e), now, now)?;
-                }
-                Ok(())
-            }),
+            Wake::Input(i) => record(&ports[i], &mut writer),
             Wake::Tick => writer.flush().map_err(Into::into),
             Wake::PeerDied(_) | Wake::Deadline(_) => Ok(()),
         };
@@ -330,6 +332,11 @@ pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
         // Finish what was written before failing; the error still goes out.
         let _ = writer.finish();
         return Err(e);
+    }
+    // A stop signal can land while samples wait in the queues (the graph stops all at once, right
+    // after the last outcome): record them too.
+    for port in &ports {
+        record(port, &mut writer)?;
     }
     let now = clock.now();
     writer.write(
