@@ -2,6 +2,11 @@
 //! rate schedule, gradient-norm clipping, periodic checkpoints that a run resumes from, a JSON-lines
 //! log, and a clean stop (keeping the last good checkpoint) when the loss or gradients stop being
 //! finite.
+//!
+//! Each scene is trained with several sketch queries that share one trunk pass. For a query, the
+//! sketched object's grasps are the foreground; by default the other objects' grasp boxes also join
+//! its ROI batch as background (`roi_other_negatives`), so the head learns to reject a good grasp on
+//! the wrong object, the commonest miss of a model trained without them.
 
 use crate::boxes::{self, BoxF};
 use crate::data::{grasp_box, Augment, DataSource, Sample};

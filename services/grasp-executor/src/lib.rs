@@ -59,6 +59,10 @@ pub struct Args {
     /// the fit fails) or always along the optical axis.
     #[arg(long, value_enum, default_value_t = ApproachMode::Table)]
     pub approach: ApproachMode,
+    /// With a table plane, grasp rectangles standing lower than this above it are the bare table
+    /// and are skipped, metres (0 turns the check off).
+    #[arg(long, default_value_t = 0.006)]
+    pub min_object_height: f64,
     /// Grasps tried, best first, before the frame's outcome is REJECTED.
     #[arg(long, default_value_t = 5)]
     pub max_attempts: usize,
@@ -104,6 +108,7 @@ impl Args {
             ("--collision-margin", fingers.margin_m, true),
             ("--pre-grasp-offset", self.pre_grasp_offset, true),
             ("--max-opening", self.max_opening, false),
+            ("--min-object-height", self.min_object_height, true),
         ] {
             if !v.is_finite() || v < 0.0 || (v == 0.0 && !zero_ok) || v > 1.0 {
                 anyhow::bail!(
@@ -120,6 +125,7 @@ impl Args {
                 t_base_from_camera: parse_extrinsic(&self.t_base_camera)?,
                 pre_grasp_offset_m: self.pre_grasp_offset,
                 gripper_max_opening_m: self.max_opening,
+                min_object_height_m: self.min_object_height,
                 fingers,
             },
             plane: PlaneFitConfig::default(),
@@ -566,6 +572,13 @@ mod tests {
                 let Some(cmd) = d.command else {
                     assert_eq!(d.outcome.status, outcome_status::REJECTED);
                     assert_eq!(d.rejected.len(), 1);
+                    // A real grasp stands on an object, never on the bare table.
+                    assert!(
+                        !matches!(d.rejected[0].1, PlanError::OnTable { .. }),
+                        "seed {seed}: {} grasp {g:?}: {}",
+                        inst.category.name(),
+                        d.rejected[0].1
+                    );
                     continue;
                 };
                 executed += 1;
@@ -601,6 +614,89 @@ mod tests {
         // Ground-truth grasps mostly pass the collision check, and the judge accepts them.
         assert!(executed * 10 >= tried * 6, "{executed} of {tried} executed");
         assert!(hits * 10 >= executed * 9, "{hits} hits of {executed}");
+    }
+
+    #[test]
+    fn the_table_check_passes_every_real_grasp_and_stops_bare_table_ones() {
+        let cfg = ExecutorConfig::default();
+        let min = cfg.planner.min_object_height_m;
+        let (mut real, mut bare) = (0, 0);
+        let (mut lowest_real, mut highest_bare) = (f64::INFINITY, f64::NEG_INFINITY);
+        for seed in 100..120u64 {
+            let scfg = SceneConfig::with_size(320, 240);
+            let scene = Scene::generate(&scfg, seed).unwrap();
+            let k = scene.intrinsics;
+            let k = Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            };
+            let fit = fit_table(&scene.depth_mm, 320, 240, &k, &cfg.plane).unwrap();
+            for inst in &scene.instances {
+                for g in &inst.grasps {
+                    let top =
+                        plan::top_height_m(&rect(g), &scene.depth_mm, 320, 240, &k, &fit.plane);
+                    let top = top.expect("depth under a ground-truth grasp");
+                    assert!(
+                        top >= min,
+                        "seed {seed}: {} grasp {g:?} stands {:.1} mm",
+                        inst.category.name(),
+                        top * 1e3
+                    );
+                    real += 1;
+                    lowest_real = lowest_real.min(top);
+                }
+            }
+            // Rectangles with no object pixel under them (and a margin around).
+            let (w, h) = (320i64, 240i64);
+            let clear = |cx: i64, cy: i64| {
+                (-20..=20).all(|dy: i64| {
+                    (-20..=20).all(|dx: i64| {
+                        let (x, y) = (cx + dx, cy + dy);
+                        x < 0
+                            || y < 0
+                            || x >= w
+                            || y >= h
+                            || scene.instance_mask[(y * w + x) as usize] == 0
+                    })
+                })
+            };
+            for cy in (20..h - 20).step_by(25) {
+                for cx in (20..w - 20).step_by(25) {
+                    if !clear(cx, cy) {
+                        continue;
+                    }
+                    let g = GraspRect {
+                        x: cx as f32,
+                        y: cy as f32,
+                        w: 30.0,
+                        h: 10.0,
+                        theta_deg: (cx * 7 % 180) as f32,
+                        score: 1.0,
+                    };
+                    let top = plan::top_height_m(&g, &scene.depth_mm, 320, 240, &k, &fit.plane);
+                    if let Some(top) = top {
+                        assert!(
+                            top < min,
+                            "seed {seed}: bare table at ({cx}, {cy}) stands {:.1} mm",
+                            top * 1e3
+                        );
+                        bare += 1;
+                        highest_bare = highest_bare.max(top);
+                    }
+                }
+            }
+        }
+        eprintln!(
+            "{real} real grasps, lowest {:.1} mm; {bare} bare-table rectangles, highest {:.1} mm",
+            lowest_real * 1e3,
+            highest_bare * 1e3
+        );
+        assert!(
+            real > 200 && bare > 100,
+            "{real} real grasps, {bare} bare-table rectangles"
+        );
     }
 
     /// A table at 0.7 m with a 4 × 2 cm block 3 cm tall at the image centre.
@@ -694,6 +790,74 @@ mod tests {
             &mut robot,
         );
         assert!(d.command.is_none() && d.rejected.len() == 1);
+    }
+
+    #[test]
+    fn a_grasp_on_the_bare_table_falls_through_to_one_on_the_object() {
+        let (depth, meta) = block_frame();
+        let frame = DepthFrame {
+            meta,
+            depth_mm: &depth,
+        };
+        let cat = Category::new("banana").unwrap();
+        let mut robot = SimulatedRobot::default();
+        // 150 px right of the block: only table under it.
+        let table_only = GraspRect {
+            x: 470.0,
+            ..across(54.0)
+        };
+        let cfg = ExecutorConfig::default();
+        let d = decide(
+            &detections(&[table_only, across(54.0)]),
+            Some(&frame),
+            &cat,
+            &cfg,
+            &mut robot,
+        );
+        assert_eq!(d.executed, Some(1), "{:?}", d.rejected);
+        match d.rejected[..] {
+            [(0, PlanError::OnTable { height_mm, min_mm })] => assert!(
+                height_mm.abs() < 2.0 && (min_mm - 6.0).abs() < 1e-9,
+                "{height_mm} {min_mm}"
+            ),
+            _ => panic!("{:?}", d.rejected),
+        }
+        // The block's top, 30 mm up, passes; with the check off the table grasp is planned.
+        let p = plan(
+            &across(54.0),
+            &depth,
+            640,
+            480,
+            &meta.intrinsics,
+            &cfg.planner,
+            d.table
+                .as_ref()
+                .and_then(|t| t.as_ref().ok())
+                .map(|f| &f.plane),
+        )
+        .unwrap();
+        assert!((p.depth_m - 0.67).abs() < 1e-3);
+        let off = ExecutorConfig {
+            planner: PlannerConfig {
+                min_object_height_m: 0.0,
+                ..PlannerConfig::default()
+            },
+            ..ExecutorConfig::default()
+        };
+        let d = decide(
+            &detections(&[table_only]),
+            Some(&frame),
+            &cat,
+            &off,
+            &mut robot,
+        );
+        assert!(
+            d.rejected
+                .iter()
+                .all(|(_, e)| !matches!(e, PlanError::OnTable { .. })),
+            "{:?}",
+            d.rejected
+        );
     }
 
     #[test]

@@ -32,6 +32,10 @@ pub enum PlanError {
     BadIntrinsics(Intrinsics),
     #[error("the fingers collide with the depth cloud ({0:?} points near the −x and +x finger)")]
     FingerCollision([usize; 2]),
+    #[error(
+        "nothing to grasp: the grasp rectangle stands {height_mm:.1} mm above the table (at least {min_mm:.1} mm)"
+    )]
+    OnTable { height_mm: f64, min_mm: f64 },
 }
 
 /// Which direction the gripper approaches along.
@@ -58,6 +62,8 @@ pub struct PlannerConfig {
     pub t_base_from_camera: Isometry3<f64>,
     pub pre_grasp_offset_m: f64,
     pub gripper_max_opening_m: f64,
+    /// With a table plane, a grasp point lower than this above it is the bare table.
+    pub min_object_height_m: f64,
     pub fingers: FingerConfig,
 }
 
@@ -72,6 +78,9 @@ impl Default for PlannerConfig {
             ),
             pre_grasp_offset_m: 0.10,
             gripper_max_opening_m: 0.085,
+            // Objects stand ≥ 10 mm; the bare table's 90th percentile is ≈ 1.3σ of the sensor
+            // noise (σ ≈ 2 mm at 0.7 m).
+            min_object_height_m: 0.006,
             fingers: FingerConfig::default(),
         }
     }
@@ -92,14 +101,13 @@ pub struct PlannedGrasp {
     pub tip_m: f64,
 }
 
-/// The nearest-third quantile of the valid (non-zero) depth samples inside the rotated rectangle,
-/// millimetres.
-pub fn robust_depth_mm(
+/// The valid (non-zero) depth samples on a 9 × 9 grid over the rotated rectangle: pixel and mm.
+fn rect_samples(
     g: &GraspRect,
     depth_mm: &[u16],
     width: usize,
     height: usize,
-) -> Option<f32> {
+) -> Vec<(f32, f32, u16)> {
     let t = g.theta_deg.to_radians();
     let (ux, uy) = (t.cos(), -t.sin());
     let (vx, vy) = (-uy, ux);
@@ -113,17 +121,54 @@ pub fn robust_depth_mm(
             if x >= 0.0 && y >= 0.0 && (x as usize) < width && (y as usize) < height {
                 let d = depth_mm.get(y as usize * width + x as usize).copied();
                 if let Some(d @ 1..) = d {
-                    samples.push(d);
+                    samples.push((x, y, d));
                 }
             }
         }
     }
+    samples
+}
+
+/// The nearest-third quantile of the valid (non-zero) depth samples inside the rotated rectangle,
+/// millimetres.
+pub fn robust_depth_mm(
+    g: &GraspRect,
+    depth_mm: &[u16],
+    width: usize,
+    height: usize,
+) -> Option<f32> {
+    let mut samples: Vec<u16> = rect_samples(g, depth_mm, width, height)
+        .into_iter()
+        .map(|s| s.2)
+        .collect();
     if samples.is_empty() {
         return None;
     }
     samples.sort_unstable();
     // The nearest third: the object's top surface, not the table around it.
     Some(samples[samples.len() / 3] as f32)
+}
+
+/// How high the rectangle's contents stand above the table: the 90th percentile of the samples'
+/// heights over `table`, each deprojected at its own pixel (under a tilted view the table's depth
+/// varies across the rectangle), metres.
+pub fn top_height_m(
+    g: &GraspRect,
+    depth_mm: &[u16],
+    width: usize,
+    height: usize,
+    k: &Intrinsics,
+    table: &Plane,
+) -> Option<f64> {
+    let mut heights: Vec<f64> = rect_samples(g, depth_mm, width, height)
+        .into_iter()
+        .map(|(x, y, d)| table.height(&deproject(k, x as f64, y as f64, d as f64 / 1000.0)))
+        .collect();
+    if heights.is_empty() {
+        return None;
+    }
+    heights.sort_unstable_by(f64::total_cmp);
+    Some(heights[heights.len() * 9 / 10])
 }
 
 fn deproject(k: &Intrinsics, u: f64, v: f64, z: f64) -> Point3<f64> {
@@ -180,6 +225,15 @@ pub fn plan(
             width_m,
             max_m: cfg.gripper_max_opening_m,
         });
+    }
+    if let (Some(p), true) = (table, cfg.min_object_height_m > 0.0) {
+        let top = top_height_m(g, depth_mm, width, height, k, p).unwrap_or(0.0);
+        if top < cfg.min_object_height_m {
+            return Err(PlanError::OnTable {
+                height_mm: top * 1e3,
+                min_mm: cfg.min_object_height_m * 1e3,
+            });
+        }
     }
     // Tool frame in the camera frame: z = approach, x = closing axis.
     let closing = (tip_b - tip_a).normalize();
