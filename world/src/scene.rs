@@ -416,11 +416,15 @@ impl Scene {
                     let mut gy = (centre[1] + t_top * d[1] - grid.y0) * inv;
                     let mut z = centre[2] + t_top * d[2];
                     let (sx, sy, sz) = (dt * d[0] * inv, dt * d[1] * inv, dt * d[2]);
-                    for _ in 0..=n {
+                    for step in 0..=n {
                         if gx >= 0.0 && gy >= 0.0 && gx < grid.nx as f32 && gy < grid.ny as f32 {
                             let idx = gy as usize * grid.nx + gx as usize;
                             if grid.inst[idx] > 0 && grid.height[idx] >= z {
-                                hit = Some(idx);
+                                // Through the top: where the ray crosses the cell's height; into
+                                // a side wall: where it entered the cell (between two steps).
+                                let t = t_top + step as f32 * dt;
+                                let t_plane = (grid.height[idx] - camera.height_mm) / d[2];
+                                hit = Some((idx, t_plane.clamp((t - dt).max(t_top), t)));
                                 break;
                             }
                         }
@@ -431,9 +435,8 @@ impl Scene {
                 }
                 let o = py * w + px;
                 let colour = match hit {
-                    Some(idx) => {
-                        let hz = grid.height[idx];
-                        depth[o] = (hz - camera.height_mm) / d[2];
+                    Some((idx, t_hit)) => {
+                        depth[o] = t_hit;
                         mask[o] = grid.inst[idx];
                         let n = grid.normal(idx);
                         let lambert =
@@ -834,6 +837,43 @@ mod tests {
         let c = Scene::generate(&cfg, 6).unwrap();
         assert_eq!(a, b);
         assert_ne!(a.rgb, c.rgb);
+    }
+
+    /// The tilted camera sees cup walls from the side: their depth must put the points on the
+    /// wall, below the rim (a depth taken from the rim's height would float them in front of it).
+    #[test]
+    fn side_walls_get_their_own_depth() {
+        let cfg = SceneConfig {
+            depth_noise: false,
+            ..SceneConfig::with_size(320, 240)
+        };
+        let (mut wall, mut cup_pixels, mut above) = (0usize, 0usize, 0usize);
+        for seed in 0..40 {
+            let s = Scene::generate(&cfg, seed).unwrap();
+            for (n, inst) in s.instances.iter().enumerate() {
+                let id = n as u8 + 1;
+                for (o, &m) in s.instance_mask.iter().enumerate() {
+                    if m != id || s.depth_mm[o] == 0 {
+                        continue;
+                    }
+                    let (u, v) = ((o % 320) as f32 + 0.5, (o / 320) as f32 + 0.5);
+                    let d = s.camera.ray(&s.intrinsics, u, v);
+                    let z = s.camera.height_mm + s.depth_mm[o] as f32 * d[2];
+                    above += (z > inst.max_height_mm + 1.5) as usize;
+                    if inst.category == Category::Cup {
+                        cup_pixels += 1;
+                        wall += (z > 15.0 && z < inst.max_height_mm - 15.0) as usize;
+                    }
+                }
+            }
+        }
+        assert_eq!(above, 0, "points above their object's top");
+        assert!(cup_pixels > 2000, "{cup_pixels} cup pixels");
+        // Side and inner walls are a good part of what the camera sees of a cup.
+        assert!(
+            wall * 10 > cup_pixels,
+            "{wall} wall points of {cup_pixels} cup pixels"
+        );
     }
 
     #[test]

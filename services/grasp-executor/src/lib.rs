@@ -61,7 +61,7 @@ pub struct Args {
     pub approach: ApproachMode,
     /// With a table plane, grasp rectangles standing lower than this above it are the bare table
     /// and are skipped, metres (0 turns the check off).
-    #[arg(long, default_value_t = 0.006)]
+    #[arg(long, default_value_t = 0.005)]
     pub min_object_height: f64,
     /// Grasps tried, best first, before the frame's outcome is REJECTED.
     #[arg(long, default_value_t = 5)]
@@ -817,7 +817,7 @@ mod tests {
         assert_eq!(d.executed, Some(1), "{:?}", d.rejected);
         match d.rejected[..] {
             [(0, PlanError::OnTable { height_mm, min_mm })] => assert!(
-                height_mm.abs() < 2.0 && (min_mm - 6.0).abs() < 1e-9,
+                height_mm.abs() < 2.0 && (min_mm - 5.0).abs() < 1e-9,
                 "{height_mm} {min_mm}"
             ),
             _ => panic!("{:?}", d.rejected),
@@ -977,5 +977,72 @@ mod tests {
         }
         let o = Args::try_parse_from(["x", "--prefix", "p", "--approach", "optical"]).unwrap();
         assert!(!o.config().unwrap().table_normal);
+    }
+}
+#[cfg(test)]
+mod ground_truth {
+    use super::*;
+
+    /// The world's ground-truth grasps are what the simulated robot counts as hits: nearly all of
+    /// them must pass the executor's own checks (depth, opening, table, fingers), or the executor
+    /// would refuse the grasps it is judged on.
+    #[test]
+    fn ground_truth_grasps_pass_the_executors_checks_in_every_category() {
+        let cfg = ExecutorConfig::default();
+        let mut tally: std::collections::BTreeMap<&str, (usize, Vec<String>)> = Default::default();
+        for seed in 100..140u64 {
+            let scene = Scene::generate(&SceneConfig::with_size(320, 240), seed).unwrap();
+            let k = scene.intrinsics;
+            let k = sketchgrasp_ipc_types::Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            };
+            let fit = fit_table(&scene.depth_mm, 320, 240, &k, &cfg.plane).unwrap();
+            for inst in &scene.instances {
+                for g in &inst.grasps {
+                    let r = GraspRect {
+                        x: g.x,
+                        y: g.y,
+                        w: g.w,
+                        h: g.h,
+                        theta_deg: g.theta_deg,
+                        score: 1.0,
+                    };
+                    let checked = plan(
+                        &r,
+                        &scene.depth_mm,
+                        320,
+                        240,
+                        &k,
+                        &cfg.planner,
+                        Some(&fit.plane),
+                    )
+                    .and_then(|p| {
+                        check_fingers(&p, &scene.depth_mm, 320, 240, &k, &cfg.planner.fingers)
+                    });
+                    let t = tally.entry(inst.category.name()).or_default();
+                    t.0 += 1;
+                    if let Err(e) = checked {
+                        t.1.push(e.to_string());
+                    }
+                }
+            }
+        }
+        let (mut all, mut refused) = (0, 0);
+        for (category, (n, errors)) in &tally {
+            eprintln!("{category:12} {n:4} grasps, {:3} refused", errors.len());
+            all += n;
+            refused += errors.len();
+            // Cup handles next to the body do meet a 20 mm finger; everything else passes.
+            assert!(
+                errors.len() * 5 <= *n,
+                "{category}: {} of {n} refused, e.g. {:?}",
+                errors.len(),
+                errors.first()
+            );
+        }
+        assert!(refused * 100 <= all * 6, "{refused} of {all} refused");
     }
 }

@@ -78,9 +78,9 @@ impl Default for PlannerConfig {
             ),
             pre_grasp_offset_m: 0.10,
             gripper_max_opening_m: 0.085,
-            // Objects stand ≥ 10 mm; the bare table's 90th percentile is ≈ 1.3σ of the sensor
-            // noise (σ ≈ 2 mm at 0.7 m).
-            min_object_height_m: 0.006,
+            // Between the jaws, real grasps stand ≥ 6.7 mm and the bare table ≤ 4.1 mm (sensor
+            // noise σ ≈ 2 mm at 0.7 m), measured by the executor's tests at 320 × 240.
+            min_object_height_m: 0.005,
             fingers: FingerConfig::default(),
         }
     }
@@ -101,7 +101,16 @@ pub struct PlannedGrasp {
     pub tip_m: f64,
 }
 
-/// The valid (non-zero) depth samples on a 9 × 9 grid over the rotated rectangle: pixel and mm.
+/// Openings measured up to this fraction over the gripper's limit are taken as the limit: the
+/// measured opening has about 1 % error at 320 × 240.
+const OPENING_TOLERANCE: f64 = 0.03;
+
+/// The part of the opening sampled for the grasp point's depth and height.
+const MIDDLE_FRACTION: f32 = 0.5;
+
+/// The valid (non-zero) depth samples on a 9 × 9 grid over the middle of the rotated rectangle
+/// along its closing axis (between the jaws: the object, not the clearance beside it) and its
+/// whole length along the jaws: pixel and mm.
 fn rect_samples(
     g: &GraspRect,
     depth_mm: &[u16],
@@ -115,7 +124,7 @@ fn rect_samples(
     let n = 9;
     for i in 0..n {
         for j in 0..n {
-            let a = (i as f32 / (n - 1) as f32 - 0.5) * g.w;
+            let a = (i as f32 / (n - 1) as f32 - 0.5) * g.w * MIDDLE_FRACTION;
             let b = (j as f32 / (n - 1) as f32 - 0.5) * g.h;
             let (x, y) = (g.x + a * ux + b * vx, g.y + a * uy + b * vy);
             if x >= 0.0 && y >= 0.0 && (x as usize) < width && (y as usize) < height {
@@ -146,7 +155,7 @@ pub fn robust_depth_mm(
     }
     samples.sort_unstable();
     // The nearest third: the object's top surface, not the table around it.
-    Some(samples[samples.len() / 3] as f32)
+    Some(samples[samples.len() / 10] as f32)
 }
 
 /// How high the rectangle's contents stand above the table: the 90th percentile of the samples'
@@ -220,12 +229,13 @@ pub fn plan(
         return Err(PlanError::NoDepth { x: g.x, y: g.y });
     };
     let width_m = (tip_b - tip_a).norm();
-    if !width_m.is_finite() || width_m > cfg.gripper_max_opening_m {
-        return Err(PlanError::TooWide {
-            width_m,
-            max_m: cfg.gripper_max_opening_m,
-        });
+    let max_m = cfg.gripper_max_opening_m;
+    if !width_m.is_finite() || width_m > max_m * (1.0 + OPENING_TOLERANCE) {
+        return Err(PlanError::TooWide { width_m, max_m });
     }
+    // Just over the limit is measurement error on an opening annotated at it (the object plus a
+    // reduced margin still fits): open fully.
+    let width_m = width_m.min(max_m);
     if let (Some(p), true) = (table, cfg.min_object_height_m > 0.0) {
         let top = top_height_m(g, depth_mm, width, height, k, p).unwrap_or(0.0);
         if top < cfg.min_object_height_m {
