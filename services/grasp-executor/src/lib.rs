@@ -3,7 +3,9 @@
 //! depth ([`table`]), and walks the grasps best first (up to `--max-attempts`): each is
 //! deprojected into a 3D pose in the robot base frame, approaching against the table normal
 //! (the optical axis when the fit fails) ([`plan`]), and rejected when it is too wide, has no
-//! depth, or its finger boxes meet the depth point cloud ([`collision`], parry3d). The first
+//! depth, stands on the bare table (nothing between the jaws rises `--min-object-height` above
+//! the fitted plane), or its finger boxes meet the depth point cloud ([`collision`], parry3d). The
+//! grasp point's depth comes from the middle of the rectangle, between the jaws. The first
 //! grasp that survives is published on `grasp/command`, handed to a [`RobotDriver`], and the
 //! result published on `grasp/outcome`; when every attempt is rejected the outcome is
 //! `REJECTED` (with the top grasp) and the log names each reason. A bad message is logged and
