@@ -70,10 +70,10 @@ pub struct Args {
     /// Sketch queries trained per scene; they share one trunk pass.
     #[arg(long, default_value_t = 2)]
     queries_per_image: usize,
-    /// Do not add the other objects' grasp boxes to the ROI batch as background (the default adds
-    /// them: hard negatives for the sketch grounding).
+    /// Add the other objects' grasp boxes to each query's ROI batch as background (hard
+    /// negatives for the sketch grounding).
     #[arg(long)]
-    no_other_negatives: bool,
+    other_negatives: bool,
     /// Linear learning-rate warm-up, in iterations.
     #[arg(long, default_value_t = 500)]
     warmup: u64,
@@ -162,7 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         queries_per_image: args.queries_per_image.max(1),
         warmup: args.warmup,
         sketch_pretrain_steps: args.pretrain_sketch,
-        roi_other_negatives: !args.no_other_negatives,
+        roi_other_negatives: args.other_negatives,
         ..TrainConfig::default()
     };
     let net = Network::new(&config, args.seed)?;

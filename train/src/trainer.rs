@@ -4,9 +4,9 @@
 //! finite.
 //!
 //! Each scene is trained with several sketch queries that share one trunk pass. For a query, the
-//! sketched object's grasps are the foreground; by default the other objects' grasp boxes also join
-//! its ROI batch as background (`roi_other_negatives`), so the head learns to reject a good grasp on
-//! the wrong object, the commonest miss of a model trained without them.
+//! sketched object's grasps are the foreground. With `--other-negatives` the other objects' grasp
+//! boxes also join its ROI batch as background (`roi_other_negatives`), to teach the head to
+//! reject a good grasp on the wrong object, the commonest miss.
 
 use crate::boxes::{self, BoxF};
 use crate::data::{grasp_box, Augment, DataSource, Sample};
@@ -58,7 +58,7 @@ pub struct TrainConfig {
     #[serde(default)]
     pub sketch_pretrain_steps: u64,
     /// Add the other objects' ground-truth grasp boxes to each query's ROI batch as background
-    /// (hard negatives for the sketch grounding). Off in runs made before this option.
+    /// (hard negatives for the sketch grounding).
     #[serde(default)]
     pub roi_other_negatives: bool,
 }
@@ -89,7 +89,7 @@ impl Default for TrainConfig {
             checkpoint_every: 500,
             augment: Augment::default(),
             sketch_pretrain_steps: 0,
-            roi_other_negatives: true,
+            roi_other_negatives: false,
         }
     }
 }

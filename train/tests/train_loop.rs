@@ -404,3 +404,28 @@ fn a_dataset_of_another_image_size_is_refused_by_name() {
     let missing = DatasetSource::open(&data.path().join("nope"), 0, None, &config.sketch, 96, 64);
     assert!(missing.is_err());
 }
+
+#[test]
+fn other_objects_grasps_join_the_roi_batch_as_background() {
+    let net = Network::new(&tiny_config(), 5).unwrap();
+    let sample = (0..50)
+        .map(|s| toy().scene(s).0)
+        .find(|s| s.queries.len() >= 2)
+        .expect("a toy scene with two queries");
+    // No proposals: the ROI batch is the ground truth alone, plus the hard negatives when on.
+    let loss = |other_negatives: bool| {
+        let cfg = TrainConfig {
+            train_pre_nms: 0,
+            queries_per_image: 1,
+            roi_other_negatives: other_negatives,
+            ..tiny_train(1)
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        scene_loss(&net, &sample, &[], &cfg, &mut rng).unwrap().1
+    };
+    let (off, on) = (loss(false), loss(true));
+    assert!(on.roi_cls.is_finite() && off.roi_cls.is_finite());
+    // Same RPN, a different ROI classification batch.
+    assert_eq!(on.rpn_cls, off.rpn_cls);
+    assert_ne!(on.roi_cls, off.roi_cls);
+}
