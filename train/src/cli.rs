@@ -74,6 +74,10 @@ pub struct Args {
     /// negatives for the sketch grounding).
     #[arg(long)]
     other_negatives: bool,
+    /// Weight of an auxiliary loss that trains the trunk to name the category seen in each Fc
+    /// cell (from the synthetic world's masks; a training-only head, never exported); 0 is off.
+    #[arg(long, default_value_t = 0.0)]
+    aux_seg: f32,
     /// Linear learning-rate warm-up, in iterations.
     #[arg(long, default_value_t = 500)]
     warmup: u64,
@@ -163,6 +167,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         warmup: args.warmup,
         sketch_pretrain_steps: args.pretrain_sketch,
         roi_other_negatives: args.other_negatives,
+        aux_seg_weight: args.aux_seg,
         ..TrainConfig::default()
     };
     let net = Network::new(&config, args.seed)?;

@@ -21,6 +21,9 @@ pub struct Sample {
     pub height: usize,
     pub rgb: Vec<f32>,
     pub queries: Vec<Query>,
+    /// Per pixel, 0 for background or 1 + the category index of the object seen there; empty
+    /// when the data has no masks (for the auxiliary segmentation loss).
+    pub labels: Vec<u8>,
 }
 
 impl Sample {
@@ -117,6 +120,11 @@ pub fn hflip(sample: &mut Sample) {
             }
         }
     }
+    if sample.labels.len() == w * h {
+        for row in sample.labels.chunks_exact_mut(w) {
+            row.reverse();
+        }
+    }
     for q in &mut sample.queries {
         for g in &mut q.grasps {
             g.x = w as f32 - g.x;
@@ -157,9 +165,11 @@ mod tests {
                     score: 1.0,
                 }],
             }],
+            labels: vec![0, 1, 2, 3],
         };
         hflip(&mut s);
         assert_eq!(&s.rgb[0..3], &[9.0, 10.0, 11.0]);
+        assert_eq!(s.labels, vec![3, 2, 1, 0]);
         let g = s.queries[0].grasps[0];
         assert_eq!((g.x, g.theta_deg), (3.0, 150.0));
         // The mirrored rectangle's corners are the mirrored corners.

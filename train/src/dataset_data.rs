@@ -150,6 +150,7 @@ impl DatasetSource {
             height: h,
             rgb: img.as_raw().iter().map(|&v| v as f32 / 255.0).collect(),
             queries,
+            labels: Vec::new(),
         })
     }
 }

@@ -76,6 +76,7 @@ impl ToySource {
                 height: h,
                 rgb,
                 queries,
+                labels: Vec::new(),
             },
             cats.to_vec(),
         )

@@ -61,6 +61,9 @@ pub struct TrainConfig {
     /// (hard negatives for the sketch grounding).
     #[serde(default)]
     pub roi_other_negatives: bool,
+    /// Weight of the auxiliary per-cell category segmentation loss on Fc ([`AuxSeg`]); 0 is off.
+    #[serde(default)]
+    pub aux_seg_weight: f32,
 }
 
 impl Default for TrainConfig {
@@ -90,6 +93,7 @@ impl Default for TrainConfig {
             augment: Augment::default(),
             sketch_pretrain_steps: 0,
             roi_other_negatives: false,
+            aux_seg_weight: 0.0,
         }
     }
 }
@@ -113,6 +117,9 @@ pub struct LossParts {
     pub rpn_box: f32,
     pub roi_cls: f32,
     pub roi_box: f32,
+    /// The auxiliary segmentation loss (unweighted; 0 when off).
+    #[serde(default)]
+    pub aux_seg: f32,
     pub total: f32,
 }
 
@@ -176,9 +183,73 @@ pub fn proposals(
     )
 }
 
+/// An auxiliary head for training only (never exported): per Fc cell, the category of the object
+/// seen at the cell's centre pixel, or background. It makes the trunk tell categories apart in
+/// the image, the half of sketch grounding the detection losses teach slowly from scratch.
+pub struct AuxSeg {
+    pub vars: BTreeMap<String, Var>,
+}
+
+impl AuxSeg {
+    pub const CLASSES: usize = 1 + sketchgrasp_world::Category::ALL.len();
+
+    pub fn new(channels: usize, seed: u64, dev: &candle_core::Device) -> Result<Self> {
+        use rand::Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xA5E6);
+        let std = (1.0 / channels as f64).sqrt() as f32;
+        let w: Vec<f32> = (0..Self::CLASSES * channels)
+            .map(|_| std * (2.0 * rng.random::<f32>() - 1.0))
+            .collect();
+        let mut vars = BTreeMap::new();
+        vars.insert(
+            "aux_seg.weight".to_string(),
+            Var::from_tensor(&Tensor::from_vec(w, (Self::CLASSES, channels), dev)?)?,
+        );
+        vars.insert(
+            "aux_seg.bias".to_string(),
+            Var::from_tensor(&Tensor::zeros(Self::CLASSES, DType::F32, dev)?)?,
+        );
+        Ok(Self { vars })
+    }
+
+    /// Cross-entropy over the cells of `fc` (1 × C × fh × fw); `None` without labels.
+    fn loss(&self, fc: &Tensor, sample: &Sample, stride: usize) -> Result<Option<Tensor>> {
+        if sample.labels.len() != sample.width * sample.height {
+            return Ok(None);
+        }
+        let (_, c, fh, fw) = fc.dims4()?;
+        let mut targets = Vec::with_capacity(fh * fw);
+        for iy in 0..fh {
+            for ix in 0..fw {
+                let y = (iy * stride + stride / 2).min(sample.height - 1);
+                let x = (ix * stride + stride / 2).min(sample.width - 1);
+                targets.push(sample.labels[y * sample.width + x] as u32);
+            }
+        }
+        let cells = fc.reshape((c, fh * fw))?.t()?;
+        let w = self.vars["aux_seg.weight"].as_tensor();
+        let b = self.vars["aux_seg.bias"].as_tensor();
+        let logits = cells.matmul(&w.t()?)?.broadcast_add(b)?;
+        let targets = Tensor::from_vec(targets, fh * fw, fc.device())?;
+        Ok(Some(candle_nn::loss::cross_entropy(&logits, &targets)?))
+    }
+}
+
 /// The loss of one scene: trunk once, then per query fusion, RPN, ROI head.
 pub fn scene_loss(
     net: &Network,
+    sample: &Sample,
+    bn_extra: &[SketchGraph],
+    cfg: &TrainConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Tensor, LossParts)> {
+    scene_loss_with(net, None, sample, bn_extra, cfg, rng)
+}
+
+/// [`scene_loss`] plus, with `aux`, `cfg.aux_seg_weight` × the auxiliary segmentation loss.
+pub fn scene_loss_with(
+    net: &Network,
+    aux: Option<&AuxSeg>,
     sample: &Sample,
     bn_extra: &[SketchGraph],
     cfg: &TrainConfig,
@@ -312,7 +383,14 @@ pub fn scene_loss(
         });
     }
     let nq = queries.len() as f32;
-    let total = (total.ok_or_else(|| TrainError::BadSample("no query".into()))? / nq as f64)?;
+    let mut total = (total.ok_or_else(|| TrainError::BadSample("no query".into()))? / nq as f64)?;
+    if let Some(l) = match aux {
+        Some(a) => a.loss(&fc, sample, net.config.trunk.stride())?,
+        None => None,
+    } {
+        parts.aux_seg = l.to_scalar::<f32>()?;
+        total = (total + (l * cfg.aux_seg_weight as f64)?)?;
+    }
     parts.rpn_cls /= nq;
     parts.rpn_box /= nq;
     parts.roi_cls /= nq;
@@ -452,12 +530,16 @@ fn params_finite(net: &Network) -> Result<bool> {
 
 fn save_checkpoint(
     net: &Network,
+    aux: Option<&AuxSeg>,
     sgd: &Sgd,
     cfg: &TrainConfig,
     dir: &Path,
     iteration: u64,
 ) -> Result<()> {
     let mut tensors: HashMap<String, Tensor> = net.params.export().into_iter().collect();
+    for (k, v) in aux.iter().flat_map(|a| a.vars.iter()) {
+        tensors.insert(k.clone(), v.as_tensor().detach());
+    }
     for (k, v) in &sgd.momentum {
         tensors.insert(format!("momentum.{k}"), v.clone());
     }
@@ -506,6 +588,19 @@ pub fn load_checkpoint(net: &Network, sgd: &mut Sgd, dir: &Path) -> Result<u64> 
         })
         .collect();
     Ok(state.iteration)
+}
+
+/// Restore the auxiliary head from a checkpoint (a run that turned it on later starts it fresh).
+fn load_aux(aux: &AuxSeg, dir: &Path) -> Result<()> {
+    let path = dir.join(CHECKPOINT_FILE);
+    let tensors = candle_core::safetensors::load(&path, aux.vars["aux_seg.bias"].device())
+        .map_err(|e| io_err(&path, e))?;
+    for (name, var) in &aux.vars {
+        if let Some(t) = tensors.get(name) {
+            var.set(t)?;
+        }
+    }
+    Ok(())
 }
 
 /// Where a run keeps its files.
@@ -616,9 +711,15 @@ pub fn train(
     let run = RunDir {
         dir: out.to_path_buf(),
     };
+    let aux = (cfg.aux_seg_weight > 0.0)
+        .then(|| AuxSeg::new(net.config.trunk.out_channels(), cfg.seed, &net.device))
+        .transpose()?;
     let mut start = 0;
     if resume && run.has_checkpoint() {
         start = load_checkpoint(net, &mut sgd, out)?;
+        if let Some(a) = &aux {
+            load_aux(a, out)?;
+        }
     } else if !resume && run.has_checkpoint() {
         return Err(TrainError::Checkpoint {
             path: out.display().to_string(),
@@ -647,7 +748,7 @@ pub fn train(
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ it.wrapping_mul(0x2545_F491_4F6C_DD1D));
         let mut sample = source.sample(it)?;
         cfg.augment.apply(&mut sample, &mut rng);
-        let (loss, parts) = scene_loss(net, &sample, &recent, cfg, &mut rng)?;
+        let (loss, parts) = scene_loss_with(net, aux.as_ref(), &sample, &recent, cfg, &mut rng)?;
         let diverged = |loss: f32| TrainError::Diverged {
             iteration: it,
             loss,
@@ -660,7 +761,14 @@ pub fn train(
         }
         let grads = loss.backward()?;
         let lr = cfg.lr_at(it);
-        let grad_norm = sgd.step(&net.params.vars, &grads, cfg, lr)?;
+        let grad_norm = match &aux {
+            Some(a) => {
+                let mut all = net.params.vars.clone();
+                all.extend(a.vars.iter().map(|(k, v)| (k.clone(), v.clone())));
+                sgd.step(&all, &grads, cfg, lr)?
+            }
+            None => sgd.step(&net.params.vars, &grads, cfg, lr)?,
+        };
         if !grad_norm.is_finite() {
             return Err(diverged(parts.total));
         }
@@ -680,7 +788,7 @@ pub fn train(
             if !params_finite(net)? {
                 return Err(diverged(f32::NAN));
             }
-            save_checkpoint(net, &sgd, cfg, out, done)?;
+            save_checkpoint(net, aux.as_ref(), &sgd, cfg, out, done)?;
             last_good = done;
         }
         last = Some(report);

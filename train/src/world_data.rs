@@ -77,6 +77,17 @@ pub fn scene_sample(
         height: scene.height as usize,
         rgb: scene.rgb.iter().map(|&v| v as f32 / 255.0).collect(),
         queries,
+        labels: scene
+            .instance_mask
+            .iter()
+            .map(|&m| match m {
+                0 => 0,
+                id => scene
+                    .instances
+                    .get(id as usize - 1)
+                    .map_or(0, |i| 1 + i.category.index() as u8),
+            })
+            .collect(),
     };
     Ok((sample, cats))
 }

@@ -429,3 +429,54 @@ fn other_objects_grasps_join_the_roi_batch_as_background() {
     assert_eq!(on.rpn_cls, off.rpn_cls);
     assert_ne!(on.roi_cls, off.roi_cls);
 }
+
+#[test]
+fn the_auxiliary_segmentation_head_learns_and_stays_out_of_the_model_files() {
+    use sketchgrasp_train::world_data::WorldSource;
+    let config = tiny_config();
+    let mut source = WorldSource::new(
+        sketchgrasp_world::SceneConfig::with_size(96, 64),
+        4,
+        None,
+        &config.sketch,
+    );
+    // Labels: one per pixel, a category exactly where the world's mask shows an object.
+    let (scene, sample, _) = source
+        .eval_scene(sketchgrasp_world::SketchSplit::TestA, 0)
+        .unwrap();
+    assert_eq!(sample.labels.len(), 96 * 64);
+    for (o, (&l, &m)) in sample.labels.iter().zip(&scene.instance_mask).enumerate() {
+        assert_eq!(l == 0, m == 0, "pixel {o}");
+        if m > 0 {
+            let c = scene.instances[m as usize - 1].category;
+            assert_eq!(l as usize, 1 + c.index());
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let net = Network::new(&config, 2).unwrap();
+    let cfg = TrainConfig {
+        aux_seg_weight: 1.0,
+        ..tiny_train(40)
+    };
+    let mut aux = Vec::new();
+    trainer::train(&net, &mut source, &cfg, dir.path(), false, &mut |r| {
+        aux.push(r.loss.aux_seg)
+    })
+    .unwrap();
+    assert!(aux.iter().all(|l| l.is_finite() && *l > 0.0));
+    let mean = |s: &[f32]| s.iter().sum::<f32>() / s.len() as f32;
+    assert!(
+        mean(&aux[30..]) < 0.8 * mean(&aux[..10]),
+        "aux loss {} -> {}",
+        mean(&aux[..10]),
+        mean(&aux[30..])
+    );
+    // The head is in the checkpoint (to resume) but not in the runtime's weights.
+    let ck = candle_core::safetensors::load(dir.path().join(trainer::CHECKPOINT_FILE), &net.device)
+        .unwrap();
+    assert!(ck.contains_key("aux_seg.weight") && ck.contains_key("momentum.aux_seg.weight"));
+    let model =
+        candle_core::safetensors::load(dir.path().join("model.safetensors"), &net.device).unwrap();
+    assert!(!model.keys().any(|k| k.starts_with("aux_seg")));
+    trainer::load_model(dir.path()).unwrap();
+}
