@@ -5,6 +5,8 @@
 //! on the fly (what a CPU run wants: no dataset on disk); `--data DIR` reads a VMRD-layout dataset
 //! (`sketchgrasp world generate` writes one); `--data toy:SEED` is a tiny stand-in world for smoke
 //! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier.
+//! Two optional levers, measured in `models/default/MODEL_CARD.md`: `--other-negatives` (the other
+//! objects' grasps as background ROIs) and `--aux-seg W` (a training-only per-cell category head).
 //! `--out` receives `model.toml` + `model.safetensors` (the
 //! runtime's pair), `checkpoint.safetensors` + `checkpoint.json` (resume state, every
 //! `--checkpoint-every` iterations), `train_log.jsonl` (one line per iteration), `train.json` (the
