@@ -618,6 +618,68 @@ mod tests {
         assert!(hits * 10 >= executed * 9, "{hits} hits of {executed}");
     }
 
+    /// A synthetic scene at the demo's 320×240, its intrinsics and its table fit.
+    fn small_scene(seed: u64, cfg: &ExecutorConfig) -> (Scene, Intrinsics, PlaneFit) {
+        let scene = Scene::generate(&SceneConfig::with_size(320, 240), seed).unwrap();
+        let k = scene.intrinsics;
+        let k = Intrinsics {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        };
+        let fit = fit_table(&scene.depth_mm, 320, 240, &k, &cfg.plane).unwrap();
+        (scene, k, fit)
+    }
+
+    /// The world's ground-truth grasps are what the simulated robot counts as hits: nearly all of
+    /// them must pass the executor's own checks (depth, opening, table, fingers), or the executor
+    /// would refuse the grasps it is judged on.
+    #[test]
+    fn ground_truth_grasps_pass_the_executors_checks_in_every_category() {
+        let cfg = ExecutorConfig::default();
+        let mut tally: std::collections::BTreeMap<&str, (usize, Vec<String>)> = Default::default();
+        for seed in 100..140u64 {
+            let (scene, k, fit) = small_scene(seed, &cfg);
+            for inst in &scene.instances {
+                for g in &inst.grasps {
+                    let r = rect(g);
+                    let checked = plan(
+                        &r,
+                        &scene.depth_mm,
+                        320,
+                        240,
+                        &k,
+                        &cfg.planner,
+                        Some(&fit.plane),
+                    )
+                    .and_then(|p| {
+                        check_fingers(&p, &scene.depth_mm, 320, 240, &k, &cfg.planner.fingers)
+                    });
+                    let t = tally.entry(inst.category.name()).or_default();
+                    t.0 += 1;
+                    if let Err(e) = checked {
+                        t.1.push(e.to_string());
+                    }
+                }
+            }
+        }
+        let (mut all, mut refused) = (0, 0);
+        for (category, (n, errors)) in &tally {
+            eprintln!("{category:12} {n:4} grasps, {:3} refused", errors.len());
+            all += n;
+            refused += errors.len();
+            // Cup handles next to the body do meet a 20 mm finger; everything else passes.
+            assert!(
+                errors.len() * 5 <= *n,
+                "{category}: {} of {n} refused, e.g. {:?}",
+                errors.len(),
+                errors.first()
+            );
+        }
+        assert!(refused * 100 <= all * 6, "{refused} of {all} refused");
+    }
+
     #[test]
     fn the_table_check_passes_every_real_grasp_and_stops_bare_table_ones() {
         let cfg = ExecutorConfig::default();
@@ -625,16 +687,7 @@ mod tests {
         let (mut real, mut bare) = (0, 0);
         let (mut lowest_real, mut highest_bare) = (f64::INFINITY, f64::NEG_INFINITY);
         for seed in 100..120u64 {
-            let scfg = SceneConfig::with_size(320, 240);
-            let scene = Scene::generate(&scfg, seed).unwrap();
-            let k = scene.intrinsics;
-            let k = Intrinsics {
-                fx: k.fx,
-                fy: k.fy,
-                cx: k.cx,
-                cy: k.cy,
-            };
-            let fit = fit_table(&scene.depth_mm, 320, 240, &k, &cfg.plane).unwrap();
+            let (scene, k, fit) = small_scene(seed, &cfg);
             for inst in &scene.instances {
                 for g in &inst.grasps {
                     let top =
@@ -979,72 +1032,5 @@ mod tests {
         }
         let o = Args::try_parse_from(["x", "--prefix", "p", "--approach", "optical"]).unwrap();
         assert!(!o.config().unwrap().table_normal);
-    }
-}
-#[cfg(test)]
-mod ground_truth {
-    use super::*;
-
-    /// The world's ground-truth grasps are what the simulated robot counts as hits: nearly all of
-    /// them must pass the executor's own checks (depth, opening, table, fingers), or the executor
-    /// would refuse the grasps it is judged on.
-    #[test]
-    fn ground_truth_grasps_pass_the_executors_checks_in_every_category() {
-        let cfg = ExecutorConfig::default();
-        let mut tally: std::collections::BTreeMap<&str, (usize, Vec<String>)> = Default::default();
-        for seed in 100..140u64 {
-            let scene = Scene::generate(&SceneConfig::with_size(320, 240), seed).unwrap();
-            let k = scene.intrinsics;
-            let k = sketchgrasp_ipc_types::Intrinsics {
-                fx: k.fx,
-                fy: k.fy,
-                cx: k.cx,
-                cy: k.cy,
-            };
-            let fit = fit_table(&scene.depth_mm, 320, 240, &k, &cfg.plane).unwrap();
-            for inst in &scene.instances {
-                for g in &inst.grasps {
-                    let r = GraspRect {
-                        x: g.x,
-                        y: g.y,
-                        w: g.w,
-                        h: g.h,
-                        theta_deg: g.theta_deg,
-                        score: 1.0,
-                    };
-                    let checked = plan(
-                        &r,
-                        &scene.depth_mm,
-                        320,
-                        240,
-                        &k,
-                        &cfg.planner,
-                        Some(&fit.plane),
-                    )
-                    .and_then(|p| {
-                        check_fingers(&p, &scene.depth_mm, 320, 240, &k, &cfg.planner.fingers)
-                    });
-                    let t = tally.entry(inst.category.name()).or_default();
-                    t.0 += 1;
-                    if let Err(e) = checked {
-                        t.1.push(e.to_string());
-                    }
-                }
-            }
-        }
-        let (mut all, mut refused) = (0, 0);
-        for (category, (n, errors)) in &tally {
-            eprintln!("{category:12} {n:4} grasps, {:3} refused", errors.len());
-            all += n;
-            refused += errors.len();
-            // Cup handles next to the body do meet a 20 mm finger; everything else passes.
-            assert!(
-                errors.len() * 5 <= *n,
-                "{category}: {} of {n} refused, e.g. {:?}",
-                errors.len(),
-                errors.first()
-            );
-        }
-        assert!(refused * 100 <= all * 6, "{refused} of {all} refused");
     }
 }
