@@ -62,7 +62,8 @@ pub struct PlannerConfig {
     pub t_base_from_camera: Isometry3<f64>,
     pub pre_grasp_offset_m: f64,
     pub gripper_max_opening_m: f64,
-    /// With a table plane, a grasp point lower than this above it is the bare table.
+    /// With a table plane, a rectangle whose middle stands lower than this above it is the bare
+    /// table ([`top_height_m`]).
     pub min_object_height_m: f64,
     pub fingers: FingerConfig,
 }
@@ -138,8 +139,8 @@ fn rect_samples(
     samples
 }
 
-/// The nearest-third quantile of the valid (non-zero) depth samples inside the rotated rectangle,
-/// millimetres.
+/// The nearest-tenth quantile of the valid (non-zero) depth samples between the jaws
+/// ([`rect_samples`]), millimetres.
 pub fn robust_depth_mm(
     g: &GraspRect,
     depth_mm: &[u16],
@@ -154,7 +155,7 @@ pub fn robust_depth_mm(
         return None;
     }
     samples.sort_unstable();
-    // The nearest third: the object's top surface, not the table around it.
+    // The object's top surface: a thin rim or handle fills only part of the samples.
     Some(samples[samples.len() / 10] as f32)
 }
 
