@@ -140,7 +140,7 @@ fn rect_samples(
 }
 
 /// The nearest-tenth quantile of the valid (non-zero) depth samples between the jaws
-/// ([`rect_samples`]), millimetres.
+/// (the middle half of the rectangle along its closing axis), millimetres.
 pub fn robust_depth_mm(
     g: &GraspRect,
     depth_mm: &[u16],
