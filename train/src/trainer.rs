@@ -384,10 +384,8 @@ pub fn scene_loss_with(
     }
     let nq = queries.len() as f32;
     let mut total = (total.ok_or_else(|| TrainError::BadSample("no query".into()))? / nq as f64)?;
-    if let Some(l) = match aux {
-        Some(a) => a.loss(&fc, sample, net.config.trunk.stride())?,
-        None => None,
-    } {
+    let aux_loss = aux.map(|a| a.loss(&fc, sample, net.config.trunk.stride()));
+    if let Some(l) = aux_loss.transpose()?.flatten() {
         parts.aux_seg = l.to_scalar::<f32>()?;
         total = (total + (l * cfg.aux_seg_weight as f64)?)?;
     }
@@ -742,6 +740,9 @@ pub fn train(
     for j in start.saturating_sub(history)..start {
         remember(&mut recent, &source.sample(j)?, cfg);
     }
+    // The network's parameters plus the auxiliary head's (the same variables, shared).
+    let mut trained = net.params.vars.clone();
+    trained.extend(aux.iter().flat_map(|a| a.vars.clone()));
     let mut last = None;
     for it in start..cfg.iterations {
         let t0 = std::time::Instant::now();
@@ -761,14 +762,7 @@ pub fn train(
         }
         let grads = loss.backward()?;
         let lr = cfg.lr_at(it);
-        let grad_norm = match &aux {
-            Some(a) => {
-                let mut all = net.params.vars.clone();
-                all.extend(a.vars.iter().map(|(k, v)| (k.clone(), v.clone())));
-                sgd.step(&all, &grads, cfg, lr)?
-            }
-            None => sgd.step(&net.params.vars, &grads, cfg, lr)?,
-        };
+        let grad_norm = sgd.step(&trained, &grads, cfg, lr)?;
         if !grad_norm.is_finite() {
             return Err(diverged(parts.total));
         }
