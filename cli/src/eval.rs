@@ -102,11 +102,8 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
     // Queries come image by image: encode each image once.
     let mut cached: Option<(String, sketchgrasp_model::Tensor)> = None;
     // Grounding diagnostic: is the top grasp good on *some* object, whatever the sketch asked?
-    let all: std::collections::HashMap<&str, &[Grasp]> = set
-        .images
-        .iter()
-        .map(|i| (i.id.as_str(), i.all_grasps.as_slice()))
-        .collect();
+    let images: std::collections::HashMap<&str, &sketchgrasp_world::eval::EvalImage> =
+        set.images.iter().map(|i| (i.id.as_str(), i)).collect();
     let (mut any_hits, mut queries) = (0usize, 0usize);
     let mut misses = MissKinds::default();
     let (m, _) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
@@ -129,11 +126,10 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
         let grasps = net.detect(fc.view(), &folded, top_k)?;
         queries += 1;
         let best = grasps.iter().max_by(|a, b| a.score.total_cmp(&b.score));
-        any_hits += best.is_some_and(|g| matches_any(g, all[q.image_id])) as usize;
-        let image = set.images.iter().find(|i| i.id == q.image_id);
-        let target = image.and_then(|i| i.by_category.get(&q.category));
-        if let (Some(g), Some(target)) = (best, target) {
-            misses.count(g, target, all[q.image_id]);
+        let image = images[q.image_id];
+        any_hits += best.is_some_and(|g| matches_any(g, &image.all_grasps)) as usize;
+        if let (Some(g), Some(target)) = (best, image.by_category.get(&q.category)) {
+            misses.count(g, target, &image.all_grasps);
         }
         Ok(grasps)
     })?;
