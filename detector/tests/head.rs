@@ -198,6 +198,7 @@ fn folded_layer4_head_equals_the_literal_computation() {
         block: BlockKind::Bottleneck,
         layers: [1, 1, 1],
         base_width: 2,
+        output_stride: 16,
     };
     for cfg in [basic, bottleneck] {
         let mut tensors = random_head_tensors(&cfg, 21).unwrap();

@@ -64,7 +64,7 @@ pub enum BlockKind {
     Bottleneck,
 }
 
-/// A torchvision-style ResNet cut after `layer3` (stride 16).
+/// A torchvision-style ResNet cut after `layer3` (stride 16, or 8 with a dilated `layer3`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrunkConfig {
@@ -73,6 +73,15 @@ pub struct TrunkConfig {
     pub layers: [usize; 3],
     /// Width of the stem and of layer1's 3×3 convolutions (torchvision: 64); later layers double.
     pub base_width: usize,
+    /// Stride of Fc: 16, or 8 where `layer3` keeps stride 1 and dilates its later 3×3
+    /// convolutions by 2 (torchvision's `replace_stride_with_dilation`; same weight shapes, so
+    /// stride-16 weights fine-tune at stride 8).
+    #[serde(default = "default_output_stride")]
+    pub output_stride: usize,
+}
+
+fn default_output_stride() -> usize {
+    16
 }
 
 impl TrunkConfig {
@@ -81,6 +90,7 @@ impl TrunkConfig {
             block: BlockKind::Bottleneck,
             layers: [3, 4, 6],
             base_width: 64,
+            output_stride: 16,
         }
     }
     pub fn resnet18(base_width: usize) -> Self {
@@ -88,6 +98,7 @@ impl TrunkConfig {
             block: BlockKind::Basic,
             layers: [2, 2, 2],
             base_width,
+            output_stride: 16,
         }
     }
     pub fn resnet34(base_width: usize) -> Self {
@@ -95,6 +106,7 @@ impl TrunkConfig {
             block: BlockKind::Basic,
             layers: [3, 4, 6],
             base_width,
+            output_stride: 16,
         }
     }
     /// Channels of the trunk's output Fc (ResNet-50: 1024).
@@ -105,10 +117,33 @@ impl TrunkConfig {
         };
         self.base_width * 4 * expansion
     }
-    /// Total stride of the output (always 16: stem /4, layer2 /2, layer3 /2).
+    /// Total stride of the output: stem /4, layer2 /2, then layer3 /2 (16) or /1 (8).
     pub fn stride(&self) -> usize {
-        16
+        self.output_stride
     }
+    /// Stride and dilation of layer `li`'s (0-based) block `bi`: of its first 3×3 convolution
+    /// (which carries the stride), and of its later 3×3 convolutions.
+    pub fn block_geometry(&self, li: usize, bi: usize) -> BlockGeometry {
+        let dilated = li == 2 && self.output_stride == 8;
+        let stride = if bi == 0 && li > 0 && !dilated { 2 } else { 1 };
+        // torchvision: a dilated layer's first block keeps the previous dilation on its strided conv.
+        let first_dilation = if dilated && bi > 0 { 2 } else { 1 };
+        BlockGeometry {
+            stride,
+            first_dilation,
+            later_dilation: if dilated { 2 } else { 1 },
+        }
+    }
+}
+
+/// Where a trunk block samples its input (see [`TrunkConfig::block_geometry`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockGeometry {
+    pub stride: usize,
+    /// Dilation of the first 3×3 convolution (the strided one).
+    pub first_dilation: usize,
+    /// Dilation of the block's other 3×3 convolutions.
+    pub later_dilation: usize,
 }
 
 /// Which sketch encoder produces Fs.
@@ -280,6 +315,9 @@ impl ModelConfig {
         if self.trunk.base_width == 0 || self.trunk.layers.contains(&0) {
             return bad("trunk", "base_width and every layer count must be positive");
         }
+        if !matches!(self.trunk.output_stride, 8 | 16) {
+            return bad("trunk.output_stride", "must be 8 or 16");
+        }
         if self.sketch.hidden == 0 || self.sketch.max_nodes < 2 {
             return bad("sketch", "hidden must be positive and max_nodes at least 2");
         }
@@ -344,6 +382,23 @@ mod tests {
             .replace("[trunk]", "[trunk]\nbogus = 1");
         let err = ModelConfig::from_toml_str(&text).unwrap_err();
         assert!(err.to_string().contains("bogus"), "{err}");
+    }
+
+    #[test]
+    fn output_stride_defaults_to_16_and_only_8_or_16_load() {
+        let text = ModelConfig::paper().to_toml_string();
+        let without = text.replace("output_stride = 16\n", "");
+        assert_ne!(without, text);
+        assert_eq!(
+            ModelConfig::from_toml_str(&without).unwrap().trunk.stride(),
+            16
+        );
+        let s8 = text.replace("output_stride = 16", "output_stride = 8");
+        assert_eq!(ModelConfig::from_toml_str(&s8).unwrap().trunk.stride(), 8);
+        let err =
+            ModelConfig::from_toml_str(&text.replace("output_stride = 16", "output_stride = 4"))
+                .unwrap_err();
+        assert!(err.to_string().contains("trunk.output_stride"), "{err}");
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! The torchvision-style ResNet trunk cut after `layer3` (stride 16): ResNet-50 bottlenecks for the
+//! The torchvision-style ResNet trunk cut after `layer3` (stride 16, or 8): ResNet-50 bottlenecks for the
 //! paper's image encoder (1024 channels), or ResNet-18/34 basic blocks with any base width for models
 //! small enough to train on a CPU.
 //!
@@ -6,7 +6,9 @@
 //! pad 1, then `layer1..layer3` with strides 1, 2, 2 and widths `base·{1, 2, 4}` (× 4 out for
 //! bottlenecks). A block's shortcut is `downsample.0` (1×1 conv, the block's stride) + `downsample.1`
 //! (BN) whenever the stride or channel count changes. BN is folded into every conv at load; each
-//! block's last conv carries the residual add and ReLU in its epilogue.
+//! block's last conv carries the residual add and ReLU in its epilogue. `output_stride = 8` keeps
+//! `layer3` at stride 1 and dilates its 3×3 convolutions by 2, except the first block's first
+//! (torchvision's `replace_stride_with_dilation`).
 
 use crate::config::{BlockKind, TrunkConfig};
 use crate::ops::{
@@ -60,9 +62,9 @@ fn layout(config: &TrunkConfig) -> Vec<Vec<ConvSpec>> {
     let mut in_c = base;
     for (li, &blocks) in config.layers.iter().enumerate() {
         let planes = base << li;
-        let stride = if li == 0 { 1 } else { 2 };
         for bi in 0..blocks {
-            let s = if bi == 0 { stride } else { 1 };
+            let g = config.block_geometry(li, bi);
+            let (s, d1, d2) = (g.stride, g.first_dilation, g.later_dilation);
             let p = format!("layer{}.{bi}.", li + 1);
             let name = |what: &str| format!("{p}{what}");
             let mut block = match config.block {
@@ -70,12 +72,17 @@ fn layout(config: &TrunkConfig) -> Vec<Vec<ConvSpec>> {
                     spec(
                         name("conv1"),
                         name("bn1"),
-                        Conv2dParams::new(in_c, planes, 3).stride(s).padding(1),
+                        Conv2dParams::new(in_c, planes, 3)
+                            .stride(s)
+                            .padding(d1)
+                            .dilation(d1),
                     ),
                     spec(
                         name("conv2"),
                         name("bn2"),
-                        Conv2dParams::new(planes, planes, 3).padding(1),
+                        Conv2dParams::new(planes, planes, 3)
+                            .padding(d2)
+                            .dilation(d2),
                     ),
                 ],
                 BlockKind::Bottleneck => vec![
@@ -87,7 +94,10 @@ fn layout(config: &TrunkConfig) -> Vec<Vec<ConvSpec>> {
                     spec(
                         name("conv2"),
                         name("bn2"),
-                        Conv2dParams::new(planes, planes, 3).stride(s).padding(1),
+                        Conv2dParams::new(planes, planes, 3)
+                            .stride(s)
+                            .padding(d1)
+                            .dilation(d1),
                     ),
                     spec(
                         name("conv3"),

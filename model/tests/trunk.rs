@@ -88,6 +88,7 @@ fn bottleneck_fast_matches_reference() {
         block: sketchgrasp_model::config::BlockKind::Bottleneck,
         layers: [2, 1, 2],
         base_width: 8,
+        output_stride: 16,
     };
     fast_matches_reference(config, Nhwc::new(1, 35, 50, 3), 4);
 }
@@ -130,4 +131,44 @@ fn trunk_loads_from_a_file_with_prefix_and_reports_leftovers() {
     let mut w = Weights::load(&path).unwrap();
     let err = Trunk::new(&TrunkConfig::resnet18(8), &mut w, "sketch_cnn.").unwrap_err();
     assert!(err.to_string().contains("sketch_cnn.conv1.weight"), "{err}");
+}
+
+#[test]
+fn stride_8_dilates_layer3_and_keeps_the_weights() {
+    let s16 = TrunkConfig::resnet18(8);
+    let s8 = TrunkConfig {
+        output_stride: 8,
+        ..s16.clone()
+    };
+    let names = |c: &TrunkConfig| -> Vec<(String, Vec<usize>)> {
+        Trunk::random_weights(c, 1)
+            .into_iter()
+            .map(|t| (t.name, t.shape))
+            .collect()
+    };
+    assert_eq!(names(&s8), names(&s16));
+    let t = Trunk::random(&s8, 1);
+    assert_eq!(
+        t.output_shape(Nhwc::new(1, 240, 320, 3)).unwrap(),
+        Nhwc::new(1, 30, 40, 32)
+    );
+    let g = |li, bi| s8.block_geometry(li, bi);
+    assert_eq!((g(1, 0).stride, g(1, 0).later_dilation), (2, 1));
+    assert_eq!(
+        (
+            g(2, 0).stride,
+            g(2, 0).first_dilation,
+            g(2, 0).later_dilation
+        ),
+        (1, 1, 2)
+    );
+    assert_eq!((g(2, 1).stride, g(2, 1).first_dilation), (1, 2));
+    fast_matches_reference(s8, Nhwc::new(1, 48, 64, 3), 5);
+    let bottleneck = TrunkConfig {
+        block: sketchgrasp_model::config::BlockKind::Bottleneck,
+        layers: [1, 1, 2],
+        base_width: 8,
+        output_stride: 8,
+    };
+    fast_matches_reference(bottleneck, Nhwc::new(1, 35, 50, 3), 6);
 }

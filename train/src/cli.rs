@@ -4,7 +4,8 @@
 //! Data: `--data synthetic:SEED` draws synthetic-world scenes and train-split sketches from SEED
 //! on the fly (what a CPU run wants: no dataset on disk); `--data DIR` reads a VMRD-layout dataset
 //! (`sketchgrasp world generate` writes one); `--data toy:SEED` is a tiny stand-in world for smoke
-//! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier.
+//! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier;
+//! `--init-from DIR` instead starts from trained weights (fine-tuning, e.g. at stride 8).
 //! Two optional levers, measured in `models/default/MODEL_CARD.md`: `--other-negatives` (the other
 //! objects' grasps as background ROIs) and `--aux-seg W` (a training-only per-cell category head).
 //! `--out` receives `model.toml` + `model.safetensors` (the
@@ -90,6 +91,11 @@ pub struct Args {
     /// Only evaluate the model in `--out` (no training).
     #[arg(long)]
     eval_only: bool,
+    /// Start a fresh run from the weights in this model directory (its `model.safetensors`;
+    /// every tensor name and shape must match `--config`, which may differ in shape-free
+    /// settings such as `trunk.output_stride` or the decode). Skips `--pretrain-sketch`.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
 }
 
 enum Data {
@@ -184,6 +190,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "data": &args.data,
         "sketches_per_class": args.sketches_per_class,
         "threads": args.threads,
+        "init_from": args.init_from.as_ref().map(|p| p.display().to_string()),
     });
     std::fs::write(
         args.out.join("train.json"),
@@ -227,7 +234,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Data::Toy(t) => t,
     };
     let fresh = !(args.resume && args.out.join(trainer::STATE_FILE).exists());
-    if fresh && cfg.sketch_pretrain_steps > 0 {
+    if let (true, Some(dir)) = (fresh, &args.init_from) {
+        trainer::init_from(&net, dir).context("--init-from")?;
+        eprintln!("initialised from {}", dir.display());
+    } else if fresh && cfg.sketch_pretrain_steps > 0 {
         let per_class = cfg.sketch_bn_batch.div_ceil(8).max(4);
         let pbar = ProgressBar::new(cfg.sketch_pretrain_steps);
         let last =

@@ -175,6 +175,9 @@ struct BlockSpec {
     width: usize,
     out_ch: usize,
     stride: usize,
+    /// Dilation of the first 3×3 convolution and of the later ones (a stride-8 `layer3`).
+    first_dilation: usize,
+    later_dilation: usize,
     downsample: bool,
 }
 
@@ -189,7 +192,8 @@ fn trunk_blocks(config: &ModelConfig) -> Vec<BlockSpec> {
     for (li, &n) in t.layers.iter().enumerate() {
         let planes = t.base_width << li;
         for b in 0..n {
-            let stride = if b == 0 && li > 0 { 2 } else { 1 };
+            let g = t.block_geometry(li, b);
+            let stride = g.stride;
             let out_ch = planes * expansion;
             out.push(BlockSpec {
                 prefix: format!("layer{}.{b}", li + 1),
@@ -197,6 +201,8 @@ fn trunk_blocks(config: &ModelConfig) -> Vec<BlockSpec> {
                 width: planes,
                 out_ch,
                 stride,
+                first_dilation: g.first_dilation,
+                later_dilation: g.later_dilation,
                 downsample: b == 0 && (stride != 1 || in_ch != out_ch),
             });
             in_ch = out_ch;
@@ -386,6 +392,17 @@ impl Network {
         conv2d_gemm(x, self.w(&format!("{name}.weight"))?, stride, pad)
     }
 
+    /// A 3×3 convolution with padding equal to its dilation (size-preserving at stride 1).
+    fn conv3x3(&self, x: &Tensor, name: &str, stride: usize, dilation: usize) -> Result<Tensor> {
+        conv2d_gemm_dilated(
+            x,
+            self.w(&format!("{name}.weight"))?,
+            stride,
+            dilation,
+            dilation,
+        )
+    }
+
     fn conv_bias(&self, x: &Tensor, name: &str, pad: usize) -> Result<Tensor> {
         let b = self.w(&format!("{name}.bias"))?;
         let y = conv2d_gemm(x, self.w(&format!("{name}.weight"))?, 1, pad)?;
@@ -416,7 +433,7 @@ impl Network {
         Ok(Tensor::from_vec(chw, (1, 3, height, width), &self.device)?)
     }
 
-    /// The trunk: normalised image `[1, 3, H, W]` → Fc `[1, C, H/16, W/16]`.
+    /// The trunk: normalised image `[1, 3, H, W]` → Fc `[1, C, H/s, W/s]` (s the output stride).
     pub fn trunk(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let (h, w) = (x.dim(2)?, x.dim(3)?);
         if h % 16 != 0 || w % 16 != 0 {
@@ -437,15 +454,17 @@ impl Network {
             };
             let y = match self.config.trunk.block {
                 BlockKind::Basic => {
-                    let y = self.conv(&x, &format!("{p}.conv1"), blk.stride, 1)?;
+                    let y =
+                        self.conv3x3(&x, &format!("{p}.conv1"), blk.stride, blk.first_dilation)?;
                     let y = self.bn(&y, &format!("{p}.bn1"), train)?.relu()?;
-                    let y = self.conv(&y, &format!("{p}.conv2"), 1, 1)?;
+                    let y = self.conv3x3(&y, &format!("{p}.conv2"), 1, blk.later_dilation)?;
                     self.bn(&y, &format!("{p}.bn2"), train)?
                 }
                 BlockKind::Bottleneck => {
                     let y = self.conv(&x, &format!("{p}.conv1"), 1, 0)?;
                     let y = self.bn(&y, &format!("{p}.bn1"), train)?.relu()?;
-                    let y = self.conv(&y, &format!("{p}.conv2"), blk.stride, 1)?;
+                    let y =
+                        self.conv3x3(&y, &format!("{p}.conv2"), blk.stride, blk.first_dilation)?;
                     let y = self.bn(&y, &format!("{p}.bn2"), train)?.relu()?;
                     let y = self.conv(&y, &format!("{p}.conv3"), 1, 0)?;
                     self.bn(&y, &format!("{p}.bn3"), train)?
@@ -600,17 +619,36 @@ impl Network {
 /// slow on CPU (its input gradient is a direct transposed convolution: ≈ 10× this) and wrong for
 /// stride 2 when H and W differ in parity; this form has neither problem. Stride 1 or 2.
 pub fn conv2d_gemm(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tensor> {
+    conv2d_gemm_dilated(x, w, stride, pad, 1)
+}
+
+/// [`conv2d_gemm`] with the kernel's taps `dilation` pixels apart.
+pub fn conv2d_gemm_dilated(
+    x: &Tensor,
+    w: &Tensor,
+    stride: usize,
+    pad: usize,
+    dilation: usize,
+) -> Result<Tensor> {
     let (n, c, h, wd) = x.dims4()?;
     let (o, ci, kh, kw) = w.dims4()?;
-    if n != 1 || ci != c || !(stride == 1 || stride == 2) {
+    if n != 1 || ci != c || !(stride == 1 || stride == 2) || dilation == 0 {
         return Err(TrainError::Unsupported(format!(
             "conv of a {:?} map by a {:?} kernel at stride {stride}",
             x.dims(),
             w.dims()
         )));
     }
-    let ho = (h + 2 * pad - kh) / stride + 1;
-    let wo = (wd + 2 * pad - kw) / stride + 1;
+    let (span_h, span_w) = (dilation * (kh - 1) + 1, dilation * (kw - 1) + 1);
+    if h + 2 * pad < span_h || wd + 2 * pad < span_w {
+        return Err(TrainError::Unsupported(format!(
+            "conv of a {:?} map by a {:?} kernel (dilation {dilation}): the map is too small",
+            x.dims(),
+            w.dims()
+        )));
+    }
+    let ho = (h + 2 * pad - span_h) / stride + 1;
+    let wo = (wd + 2 * pad - span_w) / stride + 1;
     let xp = if pad > 0 {
         x.pad_with_zeros(2, pad, pad)?.pad_with_zeros(3, pad, pad)?
     } else {
@@ -624,7 +662,9 @@ pub fn conv2d_gemm(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<
         for kx in 0..kw {
             for oy in 0..ho {
                 for ox in 0..wo {
-                    idx.push(((oy * stride + ky) * wp + ox * stride + kx) as u32);
+                    idx.push(
+                        ((oy * stride + ky * dilation) * wp + ox * stride + kx * dilation) as u32,
+                    );
                 }
             }
         }
@@ -692,17 +732,19 @@ mod tests {
     fn gemm_conv_matches_candle_conv() {
         let dev = Device::Cpu;
         // Odd sizes and mixed parity on purpose: candle's forward is the reference here.
-        for (h, w, k, stride, pad) in [
-            (7, 10, 3, 1, 1),
-            (9, 6, 3, 2, 1),
-            (12, 17, 7, 2, 3),
-            (5, 8, 1, 2, 0),
-            (6, 6, 1, 1, 0),
+        for (h, w, k, stride, pad, dil) in [
+            (7, 10, 3, 1, 1, 1),
+            (9, 6, 3, 2, 1, 1),
+            (12, 17, 7, 2, 3, 1),
+            (5, 8, 1, 2, 0, 1),
+            (6, 6, 1, 1, 0, 1),
+            (8, 11, 3, 1, 2, 2),
+            (9, 7, 3, 2, 2, 2),
         ] {
             let x = Tensor::randn(0f32, 1.0, (1, 3, h, w), &dev).unwrap();
             let k = Tensor::randn(0f32, 1.0, (4, 3, k, k), &dev).unwrap();
-            let a = x.conv2d(&k, pad, stride, 1, 1).unwrap();
-            let b = conv2d_gemm(&x, &k, stride, pad).unwrap();
+            let a = x.conv2d(&k, pad, stride, dil, 1).unwrap();
+            let b = conv2d_gemm_dilated(&x, &k, stride, pad, dil).unwrap();
             assert_eq!(a.dims(), b.dims());
             let d = (a - b)
                 .unwrap()
@@ -712,7 +754,7 @@ mod tests {
                 .unwrap()
                 .to_scalar::<f32>()
                 .unwrap();
-            assert!(d < 1e-4, "{h}x{w} k{k:?} s{stride}: {d}");
+            assert!(d < 1e-4, "{h}x{w} k{k:?} s{stride} d{dil}: {d}");
         }
     }
 

@@ -509,6 +509,17 @@ pub fn load_model(dir: &Path) -> Result<Network> {
     Ok(net)
 }
 
+/// Overwrite `net`'s weights with those of the model directory `dir` (its `model.safetensors`).
+/// Every tensor must be there with `net`'s shape; the architecture file is not compared, so a
+/// stride-16 model can start a stride-8 run.
+pub fn init_from(net: &Network, dir: &Path) -> Result<()> {
+    let path = dir.join("model.safetensors");
+    let tensors =
+        candle_core::safetensors::load(&path, &net.device).map_err(|e| io_err(&path, e))?;
+    net.params
+        .import(&tensors.into_iter().collect(), &path.display().to_string())
+}
+
 fn write_atomic(dir: &Path, name: &str, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let tmp = dir.join(format!(".{name}.tmp"));
     write(&tmp)?;

@@ -77,9 +77,19 @@ fn candle_and_runtime_agree_with_the_best_class_decode() {
     agree(RoiDecode::BestClass);
 }
 
+#[test]
+fn candle_and_runtime_agree_at_stride_8() {
+    agree_on(RoiDecode::BestClass, 8);
+}
+
 fn agree(decode: RoiDecode) {
+    agree_on(decode, 16);
+}
+
+fn agree_on(decode: RoiDecode, output_stride: usize) {
     let mut cfg = small_config();
     cfg.roi_head.decode = decode;
+    cfg.trunk.output_stride = output_stride;
     let net = Network::new(&cfg, 7).unwrap();
     randomised(&net);
     let dir = tempfile::tempdir().unwrap();
@@ -103,6 +113,7 @@ fn agree(decode: RoiDecode) {
 
     // Fc: ours is [C, h, w], the runtime's NHWC [h, w, C].
     let (fh, fw) = ours.feature_size;
+    assert_eq!((fh, fw), (96 / output_stride, 128 / output_stride));
     let c = cfg.feature_channels();
     let mut ours_nhwc = vec![0.0; ours.fc.len()];
     for ch in 0..c {

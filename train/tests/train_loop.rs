@@ -480,3 +480,38 @@ fn the_auxiliary_segmentation_head_learns_and_stays_out_of_the_model_files() {
     assert!(!model.keys().any(|k| k.starts_with("aux_seg")));
     trainer::load_model(dir.path()).unwrap();
 }
+
+#[test]
+fn a_stride_16_model_initialises_a_stride_8_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let s16 = Network::new(&tiny_config(), 4).unwrap();
+    trainer::export_model(&s16, dir.path()).unwrap();
+    let mut cfg8 = tiny_config();
+    cfg8.trunk.output_stride = 8;
+    let s8 = Network::new(&cfg8, 9).unwrap();
+    trainer::init_from(&s8, dir.path()).unwrap();
+    let (a, b) = (s16.params.export(), s8.params.export());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, t) in &a {
+        let d = (t - &b[name]).unwrap().abs().unwrap().max_all().unwrap();
+        assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0, "{name}");
+    }
+    // The stride-8 run trains on a map twice as fine.
+    let mut source = toy();
+    let sample = source.sample(0).unwrap();
+    let x = s8.image_tensor(&sample.rgb, 64, 96).unwrap();
+    assert_eq!(s8.trunk(&x, false).unwrap().dims()[2..], [8, 12]);
+    assert_eq!(s16.trunk(&x, false).unwrap().dims()[2..], [4, 6]);
+    // Weights of another width are refused, naming the tensor.
+    let mut wide = tiny_config();
+    wide.trunk.base_width = 16;
+    let other = Network::new(&wide, 1).unwrap();
+    let err = trainer::init_from(&other, dir.path())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("shape"), "{err}");
+    let err = trainer::init_from(&s8, &dir.path().join("missing"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+}
