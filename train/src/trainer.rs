@@ -501,11 +501,7 @@ pub fn load_model(dir: &Path) -> Result<Network> {
     let cfg = ModelConfig::load(&dir.join("model.toml"))
         .map_err(|e| TrainError::Unsupported(e.to_string()))?;
     let net = Network::new(&cfg, 0)?;
-    let path = dir.join("model.safetensors");
-    let tensors =
-        candle_core::safetensors::load(&path, &net.device).map_err(|e| io_err(&path, e))?;
-    net.params
-        .import(&tensors.into_iter().collect(), &path.display().to_string())?;
+    init_from(&net, dir)?;
     Ok(net)
 }
 
