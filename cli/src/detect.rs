@@ -6,6 +6,7 @@
 //! which runs the paper's architecture on seeded random weights (grasps are then meaningless).
 
 use anyhow::{bail, Context, Result};
+use sketchgrasp_detector::resize::to_frame;
 use sketchgrasp_detector::Network;
 use sketchgrasp_model::config::ModelConfig;
 use sketchgrasp_model::grasp::Grasp;
@@ -17,7 +18,8 @@ const DEFAULT_MODEL_DIR: &str = "models/default";
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The colour image (PNG or JPEG); both sides must be multiples of 16.
+    /// The colour image (PNG or JPEG), any size: it is resized to the model's input width and
+    /// the grasps are reported in its pixels.
     #[arg(long)]
     image: PathBuf,
     /// The sketch file (QuickDraw ndjson raw or simplified, QuickDraw .bin, or our stroke JSON).
@@ -80,14 +82,19 @@ pub fn run(args: Args) -> Result<()> {
         .with_context(|| format!("reading sketch {}", args.sketch.display()))?;
     let net = load_network(&args)?.with_parallelism(par);
 
-    let fc = net
-        .encode_image(image.as_raw(), width, height)
+    // The network runs at its input width; the grasps come back in the image's pixels.
+    let (fc, seen) = net
+        .encode_frame(image.as_raw(), width, height)
         .with_context(|| format!("encoding image {}", args.image.display()))?;
     let fs = net
         .encode_sketch(&sketch)
         .with_context(|| format!("encoding sketch {} #{}", args.sketch.display(), args.index))?;
     let query = net.fold_query(&fs)?;
-    let grasps = net.detect(fc.view(), &query, args.top_k)?;
+    let grasps: Vec<Grasp> = net
+        .detect(fc.view(), &query, args.top_k)?
+        .iter()
+        .map(|g| to_frame(g, seen, (width, height)))
+        .collect();
 
     // A struct, not `json!`, so the fields keep the Grasp's order (x, y, w, h, theta_deg, score).
     #[derive(serde::Serialize)]

@@ -100,7 +100,10 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
     let net =
         Network::load(dir).with_context(|| format!("loading the model in {}", dir.display()))?;
     // Queries come image by image: encode each image once.
-    let mut cached: Option<(String, sketchgrasp_model::Tensor)> = None;
+    // With the size the network saw and the image's: it runs at its input width (grasps are
+    // mapped back to the image's pixels).
+    type Encoded = (sketchgrasp_model::Tensor, (usize, usize), (usize, usize));
+    let mut cached: Option<(String, Encoded)> = None;
     // Grounding diagnostic: is the top grasp good on *some* object, whatever the sketch asked?
     let images: std::collections::HashMap<&str, &sketchgrasp_world::eval::EvalImage> =
         set.images.iter().map(|i| (i.id.as_str(), i)).collect();
@@ -112,18 +115,22 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
                 .with_context(|| format!("reading {}", q.image_path.display()))?
                 .to_rgb8();
             let (w, h) = (img.width() as usize, img.height() as usize);
-            let fc = net
-                .encode_image(img.as_raw(), w, h)
+            let (fc, seen) = net
+                .encode_frame(img.as_raw(), w, h)
                 .with_context(|| format!("encoding {}", q.image_path.display()))?;
-            cached = Some((q.image_id.to_string(), fc));
+            cached = Some((q.image_id.to_string(), (fc, seen, (w, h))));
         }
-        let fc = &cached.as_ref().expect("set above").1;
+        let (fc, seen, frame) = &cached.as_ref().expect("set above").1;
         let sketch = Sketch::new(q.sketch.iter().map(|s| Stroke::new(s.clone())).collect());
         let fs = net
             .encode_sketch(&sketch)
             .with_context(|| format!("encoding sketch {}", q.sketch_key_id))?;
         let folded = net.fold_query(&fs)?;
-        let grasps = net.detect(fc.view(), &folded, top_k)?;
+        let grasps: Vec<Grasp> = net
+            .detect(fc.view(), &folded, top_k)?
+            .iter()
+            .map(|g| sketchgrasp_detector::resize::to_frame(g, *seen, *frame))
+            .collect();
         queries += 1;
         let best = grasps.iter().max_by(|a, b| a.score.total_cmp(&b.score));
         let image = images[q.image_id];

@@ -5,7 +5,7 @@ use sketchgrasp_model::{ShapeError, WeightsError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DetectorError {
-    #[error("image is {width}×{height}: both sides must be positive multiples of 16 (the trunk's stride)")]
+    #[error("image is {width}×{height}: both sides must be positive multiples of the trunk's output stride (Network::encode_frame resizes any frame)")]
     ImageSize { width: usize, height: usize },
     #[error("image buffer holds {got} bytes, a {width}×{height} RGB8 image needs {expected} (3 channels, interleaved)")]
     ImageBuffer {

@@ -7,6 +7,7 @@
 //! - [`roi_align`]: torchvision-aligned ROI Align, fast path and literal reference.
 //! - [`head`]: the RPN and ROI head on Fc, stage by stage; [`layer4`]: the paper-faithful ROI head
 //!   (ResNet layer4 per ROI); [`decode`]: logits → ranked grasps.
+//! - [`resize`]: camera frames to the network's input size, grasps back to frame pixels.
 //! - [`reference`]: the head computed literally (F formed, naive kernels), the tests' ground truth.
 //!
 //! ```
@@ -35,6 +36,7 @@ pub mod layer4;
 pub mod linalg;
 pub mod network;
 pub mod reference;
+pub mod resize;
 pub mod roi_align;
 
 pub use error::DetectorError;

@@ -198,6 +198,32 @@ impl Network {
         Ok(self.trunk.forward(x.view(), self.par)?)
     }
 
+    /// A camera frame of any size → Fc of the frame resized to the model's input width
+    /// ([`crate::resize::input_size_for`]), and the size the network saw. Map the grasps found on
+    /// it back with [`crate::resize::to_frame`].
+    pub fn encode_frame(
+        &self,
+        rgb8: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<(Tensor, (usize, usize)), DetectorError> {
+        let expected = width * height * 3;
+        if width == 0 || height == 0 || rgb8.len() != expected {
+            return Err(DetectorError::ImageBuffer {
+                width,
+                height,
+                expected,
+                got: rgb8.len(),
+            });
+        }
+        let (w, h) = crate::resize::input_size_for(&self.cfg, width, height);
+        if (w, h) == (width, height) {
+            return Ok((self.encode_image(rgb8, w, h)?, (w, h)));
+        }
+        let resized = crate::resize::resize_rgb8(rgb8, width, height, w, h);
+        Ok((self.encode_image(&resized, w, h)?, (w, h)))
+    }
+
     /// Strokes → stroke graph (RDP, node cap, normalisation) → Fs.
     pub fn encode_sketch(&self, sketch: &Sketch) -> Result<Vec<f32>, DetectorError> {
         let graph = preprocess(sketch, &PreprocessConfig::from(&self.cfg.sketch))

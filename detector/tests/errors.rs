@@ -161,3 +161,26 @@ fn weights_that_do_not_match_the_config_name_the_tensor() {
         .to_string();
     assert!(err.contains("model.toml"), "{err}");
 }
+
+#[test]
+fn a_frame_of_another_size_is_resized_to_the_input_width() {
+    use sketchgrasp_detector::resize::{input_size_for, resize_rgb8};
+    let mut cfg = ModelConfig::paper();
+    cfg.trunk = TrunkConfig::resnet18(4);
+    cfg.input.width = 64;
+    cfg.input.height = 48;
+    let net = Network::random(&cfg, 3).unwrap();
+    let frame: Vec<u8> = (0..128 * 96 * 3).map(|i| (i * 37 % 251) as u8).collect();
+    let (fc, seen) = net.encode_frame(&frame, 128, 96).unwrap();
+    assert_eq!(seen, (64, 48));
+    assert_eq!(input_size_for(&cfg, 128, 96), seen);
+    let small = resize_rgb8(&frame, 128, 96, 64, 48);
+    assert_eq!(fc, net.encode_image(&small, 64, 48).unwrap());
+    // A frame of the input size goes through unchanged.
+    let (fc, seen) = net.encode_frame(&small, 64, 48).unwrap();
+    assert_eq!(seen, (64, 48));
+    assert_eq!(fc, net.encode_image(&small, 64, 48).unwrap());
+    // A buffer that does not match its size is named.
+    let err = net.encode_frame(&frame, 128, 95).unwrap_err().to_string();
+    assert!(err.contains("128×95"), "{err}");
+}

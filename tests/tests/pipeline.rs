@@ -19,9 +19,11 @@ fn frames_flow_the_query_switches_and_shutdown_leaves_nothing() {
     let mut g = Services::new(NODE, &prefix);
     let model = model_args();
     let model: Vec<&str> = model.iter().map(String::as_str).collect();
+    // Frames at twice the tiny model's 160×128 input: the image encoder resizes them, and the
+    // grasps come back in the frame's pixels.
     g.spawn(
         "camera",
-        &["--width", "160", "--height", "128", "--lockstep"],
+        &["--width", "320", "--height", "256", "--lockstep"],
     );
     g.spawn("sketch-encoder", &model);
     let mut ie = model.clone();
@@ -48,6 +50,7 @@ fn frames_flow_the_query_switches_and_shutdown_leaves_nothing() {
         ],
     );
     let mut seen = std::collections::BTreeMap::new();
+    let (mut sizes, mut grasp_centres) = (Vec::new(), Vec::new());
     let mut timed_out = false;
     rt.run(&[outcomes.wait_with_deadline(WATCHDOG)], None, |w| {
         match w {
@@ -55,6 +58,16 @@ fn frames_flow_the_query_switches_and_shutdown_leaves_nothing() {
                 while let Ok(Some(s)) = outcomes.subscriber.receive() {
                     let h = s.user_header();
                     seen.insert(h.seq, (h.category.as_str().to_string(), h.query_id));
+                    sizes.push((
+                        h.frame.width,
+                        h.frame.height,
+                        h.tensor.width,
+                        h.tensor.height,
+                    ));
+                    if s.payload().has_grasp == 1 {
+                        let g = s.payload().grasp;
+                        grasp_centres.push((g.x, g.y));
+                    }
                 }
             }
             Wake::Deadline(_) => {
@@ -74,6 +87,16 @@ fn frames_flow_the_query_switches_and_shutdown_leaves_nothing() {
     let cats: Vec<&str> = (0..6).map(|s| seen[&s].0.as_str()).collect();
     assert_eq!(cats, ["banana", "banana", "banana", "cup", "cup", "cup"]);
     assert!(seen[&0].1 < seen[&5].1, "the switch gives a new query id");
+    // Every frame stayed 320×256 while the network ran at 160×128 (Fc 10×8 at stride 16).
+    assert!(sizes.iter().all(|&s| s == (320, 256, 10, 8)), "{sizes:?}");
+    // The executed grasps lie in the 320×256 frame.
+    assert!(!grasp_centres.is_empty());
+    assert!(
+        grasp_centres
+            .iter()
+            .all(|&(x, y)| (0.0..=320.0).contains(&x) && (0.0..=256.0).contains(&y)),
+        "{grasp_centres:?}"
+    );
 
     let outputs = g.shutdown();
     for (name, _, ok) in &outputs {

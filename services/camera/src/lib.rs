@@ -201,9 +201,10 @@ struct CurrentQuery {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if !args.width.is_multiple_of(16) || !args.height.is_multiple_of(16) {
+    // Any size: the image encoder resizes frames to the network's input.
+    if args.width == 0 || args.height == 0 {
         bail!(
-            "frame size {}x{} must be a multiple of 16 on each side (the network's stride)",
+            "frame size {}x{}: both sides must be positive",
             args.width,
             args.height
         );

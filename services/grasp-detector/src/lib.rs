@@ -1,6 +1,7 @@
 //! The grasp detector process: `image/features` (Fc) and `sketch/features` (Fs) → fusion (folded
 //! into the heads once per sketch), RPN, ROI head, decoding → the top-k grasps on
-//! `grasp/detections`.
+//! `grasp/detections`, in the camera frame's pixels (the image encoder ran the network on the frame
+//! resized to the model's input).
 //!
 //! Fc is read in place from the image encoder's shared-memory sample through a tensor view; the
 //! service checks, per map, that the payload lies in a `/dev/shm` mapping of this run and counts
@@ -12,6 +13,7 @@
 
 use anyhow::bail;
 use faer::Par;
+use sketchgrasp_detector::resize::to_frame;
 use sketchgrasp_detector::FoldedQuery;
 use sketchgrasp_ipc_types::{names, GraspDetections, GraspRect, Header, Stage, MAX_DETECTIONS};
 use sketchgrasp_model::{Nhwc, TensorView};
@@ -152,6 +154,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             let fc = TensorView::new(map.payload(), shape)?;
             let grasps = net.detect(fc, &q.folded, args.top_k)?;
+            // The image encoder resized the frame to the network's input: back to camera pixels.
+            let stride = net.config().trunk.stride();
+            let seen = (shape.w * stride, shape.h * stride);
+            let frame = (header.frame.width as usize, header.frame.height as usize);
+            let grasps: Vec<_> = if frame.0 == 0 || frame.1 == 0 || frame == seen {
+                grasps
+            } else {
+                grasps.iter().map(|g| to_frame(g, seen, frame)).collect()
+            };
             let mut det = GraspDetections::default();
             for (slot, g) in det.grasps.iter_mut().zip(&grasps) {
                 *slot = GraspRect {

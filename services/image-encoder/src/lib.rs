@@ -1,7 +1,9 @@
-//! The image encoder process: the newest `camera/frame` → ImageNet normalisation → ResNet trunk
-//! (conv1..layer3) → Fc, NHWC `1 × H/16 × W/16 × C`, computed directly into a loaned
-//! `image/features` sample, which the detector then reads in place: the feature map is never
-//! copied between processes.
+//! The image encoder process: the newest `camera/frame` → resized to the model's input width
+//! (aspect kept; a frame of the input size is used as it is) → ImageNet normalisation → ResNet
+//! trunk (conv1..layer3) → Fc, NHWC `1 × H/s × W/s × C` for the trunk's stride s, computed directly
+//! into a loaned `image/features` sample, which the detector then reads in place: the feature map
+//! is never copied between processes. The header keeps the camera's frame size, from which the
+//! detector maps its grasps back to camera pixels.
 //!
 //! Stale frames are dropped: when several frames wait, only the newest is encoded. A frame whose
 //! payload does not match its header (or whose size the shared memory was not sized for) is
@@ -9,6 +11,7 @@
 
 use anyhow::{bail, Context};
 use faer::Par;
+use sketchgrasp_detector::resize::{input_size_for, resize_rgb8};
 use sketchgrasp_ipc_types::{names, split_frame, Header, Stage, TensorMeta};
 use sketchgrasp_model::{normalize_imagenet_rgb8_into, Nhwc, Tensor, TensorView, TensorViewMut};
 use sketchgrasp_service_runtime::{
@@ -27,7 +30,9 @@ pub struct Args {
     pub common: CommonArgs,
     #[command(flatten)]
     pub model: ModelArgs,
-    /// Largest frame the shared memory is sized for (default: the model's input size).
+    /// Largest network input the shared memory is sized for (never less than the model's input
+    /// size, the default; frames are resized to the input width, so only a taller aspect ratio
+    /// needs more).
     #[arg(long)]
     pub max_width: Option<u32>,
     #[arg(long)]
@@ -37,18 +42,11 @@ pub struct Args {
     pub threads: usize,
 }
 
-/// Checks a frame header against its payload and the network's stride.
-pub fn check_frame(
-    h: &Header,
-    payload_len: usize,
-    stride: usize,
-) -> anyhow::Result<(usize, usize)> {
+/// Checks a frame header against its payload.
+pub fn check_frame(h: &Header, payload_len: usize) -> anyhow::Result<(usize, usize)> {
     let (w, h_) = (h.frame.width as usize, h.frame.height as usize);
-    if w == 0 || h_ == 0 || w % stride != 0 || h_ % stride != 0 {
-        bail!(
-            "frame {} is {w}x{h_}: both sides must be positive multiples of {stride}",
-            h.seq
-        );
+    if w == 0 || h_ == 0 {
+        bail!("frame {} is {w}x{h_}: both sides must be positive", h.seq);
     }
     let expected = sketchgrasp_ipc_types::frame_len(w, h_);
     if payload_len != expected {
@@ -65,8 +63,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = net.config().clone();
     let stride = cfg.trunk.stride();
     let channels = cfg.feature_channels();
-    let max_w = args.max_width.unwrap_or(cfg.input.width as u32) as usize;
-    let max_h = args.max_height.unwrap_or(cfg.input.height as u32) as usize;
+    // Never below the model's input size: every frame is resized to its width.
+    let max_w = (args.max_width.unwrap_or(0) as usize).max(cfg.input.width);
+    let max_h = (args.max_height.unwrap_or(0) as usize).max(cfg.input.height);
     let max_len = (max_w / stride) * (max_h / stride) * channels;
     let par = if args.threads == 1 {
         Par::Seq
@@ -103,19 +102,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let t = now_ns();
         let result = (|| -> anyhow::Result<()> {
             let header = *frame.user_header();
-            let (w, h) = check_frame(&header, frame.payload().len(), stride)?;
-            let (rgb, _) = split_frame(frame.payload(), w, h)?;
+            let (fw, fh) = check_frame(&header, frame.payload().len())?;
+            let (rgb, _) = split_frame(frame.payload(), fw, fh)?;
+            let (w, h) = input_size_for(&cfg, fw, fh);
             let in_shape = Nhwc::new(1, h, w, 3);
             if input.shape() != in_shape {
                 input = Tensor::zeros(in_shape);
             }
-            normalize_imagenet_rgb8_into(rgb, input.view_mut())?;
+            if (w, h) == (fw, fh) {
+                normalize_imagenet_rgb8_into(rgb, input.view_mut())?;
+            } else {
+                let resized = resize_rgb8(rgb, fw, fh, w, h);
+                normalize_imagenet_rgb8_into(&resized, input.view_mut())?;
+            }
             let out_shape = net.trunk().output_shape(in_shape)?;
             let n = out_shape.len();
             if n > max_len {
                 bail!(
-                    "frame {} ({w}x{h}) needs {n} floats of Fc, the service is sized for \
-                     {max_w}x{max_h} ({max_len}); restart with --max-width/--max-height",
+                    "frame {} ({fw}x{fh}, run at {w}x{h}) needs {n} floats of Fc, the service is \
+                     sized for {max_w}x{max_h} ({max_len}); restart with --max-width/--max-height",
                     header.seq
                 );
             }
@@ -166,11 +171,15 @@ mod tests {
         h.frame.width = 160;
         h.frame.height = 128;
         let ok = sketchgrasp_ipc_types::frame_len(160, 128);
-        assert_eq!(check_frame(&h, ok, 16).unwrap(), (160, 128));
-        let err = check_frame(&h, ok - 1, 16).unwrap_err().to_string();
+        assert_eq!(check_frame(&h, ok).unwrap(), (160, 128));
+        let err = check_frame(&h, ok - 1).unwrap_err().to_string();
         assert!(err.contains("frame 4") && err.contains("160x128"), "{err}");
+        // Any size is resized to the network's input, so only an empty frame is refused.
         h.frame.width = 150;
-        let err = check_frame(&h, ok, 16).unwrap_err().to_string();
-        assert!(err.contains("multiples of 16"), "{err}");
+        let ok = sketchgrasp_ipc_types::frame_len(150, 128);
+        assert_eq!(check_frame(&h, ok).unwrap(), (150, 128));
+        h.frame.width = 0;
+        let err = check_frame(&h, 0).unwrap_err().to_string();
+        assert!(err.contains("must be positive"), "{err}");
     }
 }
