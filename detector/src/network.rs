@@ -216,12 +216,8 @@ impl Network {
                 got: rgb8.len(),
             });
         }
-        let (w, h) = crate::resize::input_size_for(&self.cfg, width, height);
-        if (w, h) == (width, height) {
-            return Ok((self.encode_image(rgb8, w, h)?, (w, h)));
-        }
-        let resized = crate::resize::resize_rgb8(rgb8, width, height, w, h);
-        Ok((self.encode_image(&resized, w, h)?, (w, h)))
+        let (rgb8, (w, h)) = crate::resize::fit_frame(&self.cfg, rgb8, width, height);
+        Ok((self.encode_image(&rgb8, w, h)?, (w, h)))
     }
 
     /// Strokes → stroke graph (RDP, node cap, normalisation) → Fs.

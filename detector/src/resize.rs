@@ -9,6 +9,7 @@
 
 use sketchgrasp_model::config::ModelConfig;
 use sketchgrasp_model::grasp::Grasp;
+use std::borrow::Cow;
 
 /// The size a `width × height` frame is resized to: the model's input width, the height that keeps
 /// the aspect ratio, rounded to the nearest positive multiple of the trunk's stride.
@@ -21,6 +22,22 @@ pub fn input_size_for(cfg: &ModelConfig, width: usize, height: usize) -> (usize,
     let h = height as f64 * w as f64 / width as f64;
     let h = ((h / stride as f64).round() as usize).max(1) * stride;
     (w, h)
+}
+
+/// A frame at the network's input size ([`input_size_for`]) and that size: borrowed when the frame
+/// already has it, else resized.
+pub fn fit_frame<'a>(
+    cfg: &ModelConfig,
+    rgb8: &'a [u8],
+    width: usize,
+    height: usize,
+) -> (Cow<'a, [u8]>, (usize, usize)) {
+    let (w, h) = input_size_for(cfg, width, height);
+    if (w, h) == (width, height) {
+        (Cow::Borrowed(rgb8), (w, h))
+    } else {
+        (Cow::Owned(resize_rgb8(rgb8, width, height, w, h)), (w, h))
+    }
 }
 
 /// Per destination index: the source indices it covers and their weights (summing to 1).
@@ -180,6 +197,15 @@ mod tests {
         assert_eq!(input_size_for(&cfg, 1280, 720), (320, 184));
         cfg.trunk.output_stride = 16;
         assert_eq!(input_size_for(&cfg, 1280, 720), (320, 176));
+        // A frame of the input size is borrowed, not copied.
+        let frame = random_image(320, 240, 1);
+        let (fitted, size) = fit_frame(&cfg, &frame, 320, 240);
+        assert!(matches!(fitted, Cow::Borrowed(_)) && size == (320, 240));
+        let big = random_image(640, 480, 2);
+        let (fitted, size) = fit_frame(&cfg, &big, 640, 480);
+        assert!(
+            matches!(fitted, Cow::Owned(_)) && size == (320, 240) && fitted.len() == frame.len()
+        );
     }
 
     #[test]

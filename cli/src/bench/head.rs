@@ -164,9 +164,9 @@ fn paper_rows(args: &Args) -> Result<Vec<Row>> {
 /// A trained model: Fc from its trunk on a synthetic scene, Fs of a testA sketch of the scene's
 /// first object, at the model's input size and twice it.
 fn model_rows(args: &Args, dir: &std::path::Path) -> Result<Vec<Row>> {
-    let par = par_threads(args.threads);
     use sketchgrasp_sketch::{Sketch, Stroke};
     use sketchgrasp_world::{generate_sketch, Scene, SceneConfig, SketchSplit};
+    let par = par_threads(args.threads);
     let net = sketchgrasp_detector::Network::load(dir)
         .with_context(|| format!("loading the model in {}", dir.display()))?
         .with_parallelism(par);

@@ -158,8 +158,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let stride = net.config().trunk.stride();
             let seen = (shape.w * stride, shape.h * stride);
             let frame = (header.frame.width as usize, header.frame.height as usize);
-            let grasps: Vec<_> = if frame.0 == 0 || frame.1 == 0 || frame == seen {
-                grasps
+            let grasps: Vec<_> = if frame.0 == 0 || frame.1 == 0 {
+                grasps // no frame size in the header: leave them as the network saw them
             } else {
                 grasps.iter().map(|g| to_frame(g, seen, frame)).collect()
             };

@@ -11,7 +11,7 @@
 
 use anyhow::{bail, Context};
 use faer::Par;
-use sketchgrasp_detector::resize::{input_size_for, resize_rgb8};
+use sketchgrasp_detector::resize::fit_frame;
 use sketchgrasp_ipc_types::{names, split_frame, Header, Stage, TensorMeta};
 use sketchgrasp_model::{normalize_imagenet_rgb8_into, Nhwc, Tensor, TensorView, TensorViewMut};
 use sketchgrasp_service_runtime::{
@@ -104,17 +104,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let header = *frame.user_header();
             let (fw, fh) = check_frame(&header, frame.payload().len())?;
             let (rgb, _) = split_frame(frame.payload(), fw, fh)?;
-            let (w, h) = input_size_for(&cfg, fw, fh);
+            let (rgb, (w, h)) = fit_frame(&cfg, rgb, fw, fh);
             let in_shape = Nhwc::new(1, h, w, 3);
             if input.shape() != in_shape {
                 input = Tensor::zeros(in_shape);
             }
-            if (w, h) == (fw, fh) {
-                normalize_imagenet_rgb8_into(rgb, input.view_mut())?;
-            } else {
-                let resized = resize_rgb8(rgb, fw, fh, w, h);
-                normalize_imagenet_rgb8_into(&resized, input.view_mut())?;
-            }
+            normalize_imagenet_rgb8_into(&rgb, input.view_mut())?;
             let out_shape = net.trunk().output_shape(in_shape)?;
             let n = out_shape.len();
             if n > max_len {
