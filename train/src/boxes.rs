@@ -121,9 +121,9 @@ pub fn argsort_desc(scores: &[f32]) -> Vec<usize> {
 }
 
 /// ROI Align (torchvision `aligned = true`) as a dense interpolation matrix: row
-/// `(r·P + py)·P + px` holds the bilinear weights, averaged over the `sampling² ` samples of that
-/// bin, over the `fh·fw` cells of the feature map. Pooling is then one matmul, which is linear in
-/// the features and therefore has an exact gradient.
+/// `(r·P + py)·P + px` holds the bilinear weights, averaged over the `sampling²` samples of that
+/// bin, over the `fh·fw` cells of the feature map. The naive reference of
+/// [`crate::roi_align::RoiTaps`], which training uses.
 pub fn roi_align_matrix(
     rois: &[BoxF],
     fh: usize,
@@ -135,6 +135,23 @@ pub fn roi_align_matrix(
     let cells = fh * fw;
     let mut m = vec![0.0f32; rois.len() * pool * pool * cells];
     let inv = 1.0 / (sampling * sampling) as f32;
+    roi_samples(rois, spatial_scale, pool, sampling, |row, _, y, x| {
+        for (c, w) in bilinear_taps(fh, fw, y, x).into_iter().flatten() {
+            m[row * cells + c] += inv * w;
+        }
+    });
+    m
+}
+
+/// Calls `f(row, sample, y, x)` for every sampling point of every ROI Align bin, in feature-map
+/// coordinates: row `(r·P + py)·P + px`, sample `iy·sampling + ix`.
+pub(crate) fn roi_samples(
+    rois: &[BoxF],
+    spatial_scale: f32,
+    pool: usize,
+    sampling: usize,
+    mut f: impl FnMut(usize, usize, f32, f32),
+) {
     for (r, roi) in rois.iter().enumerate() {
         let x0 = roi[0] * spatial_scale - 0.5;
         let y0 = roi[1] * spatial_scale - 0.5;
@@ -142,24 +159,24 @@ pub fn roi_align_matrix(
         let bh = (roi[3] * spatial_scale - 0.5 - y0) / pool as f32;
         for py in 0..pool {
             for px in 0..pool {
-                let row = &mut m[((r * pool + py) * pool + px) * cells..][..cells];
+                let row = (r * pool + py) * pool + px;
                 for iy in 0..sampling {
                     let y = y0 + py as f32 * bh + (iy as f32 + 0.5) * bh / sampling as f32;
                     for ix in 0..sampling {
                         let x = x0 + px as f32 * bw + (ix as f32 + 0.5) * bw / sampling as f32;
-                        bilinear_into(row, fh, fw, y, x, inv);
+                        f(row, iy * sampling + ix, y, x);
                     }
                 }
             }
         }
     }
-    m
 }
 
-/// torchvision's `bilinear_interpolate`, accumulating `scale ×` the four weights into `row`.
-fn bilinear_into(row: &mut [f32], fh: usize, fw: usize, y: f32, x: f32, scale: f32) {
+/// torchvision's `bilinear_interpolate`: the four `(cell, weight)` taps of point `(y, x)` on an
+/// `fh × fw` map, or `None` outside it.
+pub(crate) fn bilinear_taps(fh: usize, fw: usize, y: f32, x: f32) -> Option<[(usize, f32); 4]> {
     if y < -1.0 || y > fh as f32 || x < -1.0 || x > fw as f32 {
-        return;
+        return None;
     }
     let (mut y, mut x) = (y.max(0.0), x.max(0.0));
     let (mut y_lo, mut x_lo) = (y as usize, x as usize);
@@ -180,10 +197,12 @@ fn bilinear_into(row: &mut [f32], fh: usize, fw: usize, y: f32, x: f32, scale: f
     }
     let (ly, lx) = (y - y_lo as f32, x - x_lo as f32);
     let (hy, hx) = (1.0 - ly, 1.0 - lx);
-    row[y_lo * fw + x_lo] += scale * hy * hx;
-    row[y_lo * fw + x_hi] += scale * hy * lx;
-    row[y_hi * fw + x_lo] += scale * ly * hx;
-    row[y_hi * fw + x_hi] += scale * ly * lx;
+    Some([
+        (y_lo * fw + x_lo, hy * hx),
+        (y_lo * fw + x_hi, hy * lx),
+        (y_hi * fw + x_lo, ly * hx),
+        (y_hi * fw + x_hi, ly * lx),
+    ])
 }
 
 #[cfg(test)]

@@ -23,6 +23,7 @@ pub mod eval;
 pub mod graph;
 pub mod infer;
 pub mod net;
+pub mod roi_align;
 pub mod targets;
 pub mod toy;
 pub mod trainer;

@@ -588,17 +588,16 @@ impl Network {
         let rh = &self.config.roi_head;
         let (p, r) = (rh.pool_size, rh.reduce_channels);
         let n = rois.len();
-        let m = crate::boxes::roi_align_matrix(
+        let taps = std::sync::Arc::new(crate::roi_align::RoiTaps::new(
             rois,
             fh,
             fw,
             1.0 / self.config.trunk.stride() as f32,
             p,
             rh.sampling_ratio,
-        );
-        let m = Tensor::from_vec(m, (n * p * p, fh * fw), &self.device)?;
-        let pooled = m
-            .matmul(feats)?
+        ));
+        let pooled = taps
+            .pool(feats)?
             .broadcast_add(self.w("roi_head.reduce.bias")?)?
             .relu()?
             .reshape((n, p * p, r))?
