@@ -81,4 +81,23 @@ fn main() {
         let y = v.as_tensor().conv2d(&k, 1, 1, 1, 1).unwrap();
         y.sum_all().unwrap().backward().unwrap();
     });
+    // A stride-8 layer3 convolution: 128 → 128, 3×3, dilation 2, on 40×30.
+    let x3 = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1, 128, 30, 40), &dev).unwrap()).unwrap();
+    let k3 = Var::from_tensor(&Tensor::randn(0f32, 1.0, (128, 128, 3, 3), &dev).unwrap()).unwrap();
+    time("layer3 conv fwd", || {
+        sketchgrasp_train::net::conv2d_gemm_dilated(x3.as_tensor(), k3.as_tensor(), 1, 2, 2)
+            .unwrap();
+    });
+    time("layer3 conv fwd+bwd", || {
+        let y =
+            sketchgrasp_train::net::conv2d_gemm_dilated(x3.as_tensor(), k3.as_tensor(), 1, 2, 2)
+                .unwrap();
+        y.sum_all().unwrap().backward().unwrap();
+    });
+    let wm = Var::from_tensor(&Tensor::randn(0f32, 1.0, (128, 1152), &dev).unwrap()).unwrap();
+    let cols = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1152, 1200), &dev).unwrap()).unwrap();
+    time("layer3 gemm alone fwd+bwd", || {
+        let y = wm.as_tensor().matmul(cols.as_tensor()).unwrap();
+        y.sum_all().unwrap().backward().unwrap();
+    });
 }
