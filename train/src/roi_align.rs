@@ -57,22 +57,26 @@ impl RoiTaps {
 
     /// Pooled features `[rows, R]` from `feats` `[fh·fw, R]`, with the gradient to `feats`.
     pub fn pool(self: &Arc<Self>, feats: &Tensor) -> Result<Tensor> {
-        Ok(feats.apply_op1(Gather(self.clone()))?)
+        Ok(feats.contiguous()?.apply_op1(Gather(self.clone()))?)
+    }
+
+    /// The non-zero taps `(cell, weight)` of one pooled row.
+    fn taps(&self, row: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
+        let o = row * self.per_row;
+        self.cell[o..o + self.per_row]
+            .iter()
+            .zip(&self.weight[o..o + self.per_row])
+            .filter(|(_, &w)| w != 0.0)
+            .map(|(&c, &w)| (c as usize, w))
     }
 
     /// `out[row] = Σ w · src[cell]` over each row's taps (`src` has `r` columns).
     fn gather(&self, src: &[f32], r: usize) -> Vec<f32> {
         let mut out = vec![0.0f32; self.rows * r];
         for (row, dst) in out.chunks_exact_mut(r).enumerate() {
-            let o = row * self.per_row;
-            for (&c, &w) in self.cell[o..o + self.per_row]
-                .iter()
-                .zip(&self.weight[o..o + self.per_row])
-            {
-                if w != 0.0 {
-                    let s = &src[c as usize * r..][..r];
-                    dst.iter_mut().zip(s).for_each(|(d, v)| *d += w * v);
-                }
+            for (c, w) in self.taps(row) {
+                let s = &src[c * r..][..r];
+                dst.iter_mut().zip(s).for_each(|(d, v)| *d += w * v);
             }
         }
         out
@@ -82,15 +86,9 @@ impl RoiTaps {
     fn scatter(&self, grad: &[f32], r: usize) -> Vec<f32> {
         let mut out = vec![0.0f32; self.cells * r];
         for (row, g) in grad.chunks_exact(r).enumerate() {
-            let o = row * self.per_row;
-            for (&c, &w) in self.cell[o..o + self.per_row]
-                .iter()
-                .zip(&self.weight[o..o + self.per_row])
-            {
-                if w != 0.0 {
-                    let d = &mut out[c as usize * r..][..r];
-                    d.iter_mut().zip(g).for_each(|(d, v)| *d += w * v);
-                }
+            for (c, w) in self.taps(row) {
+                let d = &mut out[c * r..][..r];
+                d.iter_mut().zip(g).for_each(|(d, v)| *d += w * v);
             }
         }
         out
@@ -111,7 +109,7 @@ fn matrix<'a>(
         .contiguous_offsets()
         .ok_or_else(|| candle_core::Error::Msg("roi align: contiguous features expected".into()))?;
     match layout.dims() {
-        [n, r] if *n == rows => Ok((&data[start..end], *r)),
+        [n, r] if *n == rows && *r > 0 => Ok((&data[start..end], *r)),
         d => candle_core::bail!("roi align: a [{rows}, R] matrix expected, got {d:?}"),
     }
 }
