@@ -73,9 +73,9 @@ pub struct TrunkConfig {
     pub layers: [usize; 3],
     /// Width of the stem and of layer1's 3×3 convolutions (torchvision: 64); later layers double.
     pub base_width: usize,
-    /// Stride of Fc: 16, or 8 where `layer3` keeps stride 1 and dilates its later 3×3
-    /// convolutions by 2 (torchvision's `replace_stride_with_dilation`; same weight shapes, so
-    /// stride-16 weights fine-tune at stride 8).
+    /// Stride of Fc: 16; 8 where `layer3` keeps stride 1 and dilates its later 3×3 convolutions
+    /// by 2; or 4 where `layer2` does so too and `layer3` dilates by 4 (torchvision's
+    /// `replace_stride_with_dilation`; same weight shapes, so weights fine-tune across strides).
     #[serde(default = "default_output_stride")]
     pub output_stride: usize,
 }
@@ -117,21 +117,41 @@ impl TrunkConfig {
         };
         self.base_width * 4 * expansion
     }
-    /// Total stride of the output: stem /4, layer2 /2, then layer3 /2 (16) or /1 (8).
+    /// Total stride of the output: stem /4, then layer2 and layer3 /2 each unless dilated.
     pub fn stride(&self) -> usize {
         self.output_stride
     }
     /// Stride and dilation of layer `li`'s (0-based) block `bi`: of its first 3×3 convolution
     /// (which carries the stride), and of its later 3×3 convolutions.
     pub fn block_geometry(&self, li: usize, bi: usize) -> BlockGeometry {
-        let dilated = li == 2 && self.output_stride == 8;
+        let dilated = self.layer_dilation(li) > 1;
         let stride = if bi == 0 && li > 0 && !dilated { 2 } else { 1 };
         // torchvision: a dilated layer's first block keeps the previous dilation on its strided conv.
-        let first_dilation = if dilated && bi > 0 { 2 } else { 1 };
+        let first_dilation = if bi > 0 {
+            self.layer_dilation(li)
+        } else {
+            li.checked_sub(1)
+                .map_or(1, |prev| self.layer_dilation(prev))
+        };
         BlockGeometry {
             stride,
             first_dilation,
-            later_dilation: if dilated { 2 } else { 1 },
+            later_dilation: self.layer_dilation(li),
+        }
+    }
+    /// Dilation of layer `li` (0-based): 1 while strided; each layer that drops its stride of 2
+    /// doubles it.
+    fn layer_dilation(&self, li: usize) -> usize {
+        // The first dilated layer: layer3 (2) at stride 8, layer2 (1) at stride 4.
+        let first_dilated = match self.output_stride {
+            4 => 1,
+            8 => 2,
+            _ => 3,
+        };
+        if li >= first_dilated {
+            1 << (li + 1 - first_dilated)
+        } else {
+            1
         }
     }
 }
@@ -315,8 +335,8 @@ impl ModelConfig {
         if self.trunk.base_width == 0 || self.trunk.layers.contains(&0) {
             return bad("trunk", "base_width and every layer count must be positive");
         }
-        if !matches!(self.trunk.output_stride, 8 | 16) {
-            return bad("trunk.output_stride", "must be 8 or 16");
+        if !matches!(self.trunk.output_stride, 4 | 8 | 16) {
+            return bad("trunk.output_stride", "must be 4, 8 or 16");
         }
         if self.sketch.hidden == 0 || self.sketch.max_nodes < 2 {
             return bad("sketch", "hidden must be positive and max_nodes at least 2");
@@ -385,7 +405,7 @@ mod tests {
     }
 
     #[test]
-    fn output_stride_defaults_to_16_and_only_8_or_16_load() {
+    fn output_stride_defaults_to_16_and_only_4_8_or_16_load() {
         let text = ModelConfig::paper().to_toml_string();
         let without = text.replace("output_stride = 16\n", "");
         assert_ne!(without, text);
@@ -395,8 +415,10 @@ mod tests {
         );
         let s8 = text.replace("output_stride = 16", "output_stride = 8");
         assert_eq!(ModelConfig::from_toml_str(&s8).unwrap().trunk.stride(), 8);
+        let s4 = text.replace("output_stride = 16", "output_stride = 4");
+        assert_eq!(ModelConfig::from_toml_str(&s4).unwrap().trunk.stride(), 4);
         let err =
-            ModelConfig::from_toml_str(&text.replace("output_stride = 16", "output_stride = 4"))
+            ModelConfig::from_toml_str(&text.replace("output_stride = 16", "output_stride = 2"))
                 .unwrap_err();
         assert!(err.to_string().contains("trunk.output_stride"), "{err}");
     }

@@ -1,6 +1,6 @@
-//! The torchvision-style ResNet trunk cut after `layer3` (stride 16, or 8): ResNet-50 bottlenecks for the
-//! paper's image encoder (1024 channels), or ResNet-18/34 basic blocks with any base width for models
-//! small enough to train on a CPU.
+//! The torchvision-style ResNet trunk cut after `layer3` (stride 16, 8 or 4): ResNet-50
+//! bottlenecks for the paper's image encoder (1024 channels), or ResNet-18/34 basic blocks with any
+//! base width for models small enough to train on a CPU.
 //!
 //! Layout (torchvision v1.5, stride on the 3×3): `conv1` 7×7/2 pad 3 + `bn1` + ReLU, max pool 3×3/2
 //! pad 1, then `layer1..layer3` with strides 1, 2, 2 and widths `base·{1, 2, 4}` (× 4 out for
@@ -8,7 +8,8 @@
 //! (BN) whenever the stride or channel count changes. BN is folded into every conv at load; each
 //! block's last conv carries the residual add and ReLU in its epilogue. `output_stride = 8` keeps
 //! `layer3` at stride 1 and dilates its 3×3 convolutions by 2, except the first block's first
-//! (torchvision's `replace_stride_with_dilation`).
+//! (torchvision's `replace_stride_with_dilation`); `output_stride = 4` does the same to `layer2`,
+//! and `layer3` then dilates by 4.
 
 use crate::config::{BlockKind, TrunkConfig};
 use crate::ops::{

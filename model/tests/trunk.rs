@@ -172,3 +172,26 @@ fn stride_8_dilates_layer3_and_keeps_the_weights() {
     };
     fast_matches_reference(bottleneck, Nhwc::new(1, 35, 50, 3), 6);
 }
+
+#[test]
+fn stride_4_dilates_layer2_by_2_and_layer3_by_4() {
+    let s4 = TrunkConfig {
+        output_stride: 4,
+        ..TrunkConfig::resnet18(8)
+    };
+    let t = Trunk::random(&s4, 1);
+    assert_eq!(
+        t.output_shape(Nhwc::new(1, 240, 320, 3)).unwrap(),
+        Nhwc::new(1, 60, 80, 32)
+    );
+    let g = |li, bi| {
+        let g = s4.block_geometry(li, bi);
+        (g.stride, g.first_dilation, g.later_dilation)
+    };
+    assert_eq!(g(0, 0), (1, 1, 1));
+    assert_eq!(g(1, 0), (1, 1, 2));
+    assert_eq!(g(1, 1), (1, 2, 2));
+    assert_eq!(g(2, 0), (1, 2, 4));
+    assert_eq!(g(2, 1), (1, 4, 4));
+    fast_matches_reference(s4, Nhwc::new(1, 48, 64, 3), 7);
+}

@@ -82,6 +82,11 @@ fn candle_and_runtime_agree_at_stride_8() {
     agree_on(RoiDecode::BestClass, 8);
 }
 
+#[test]
+fn candle_and_runtime_agree_at_stride_4() {
+    agree_on(RoiDecode::BestClass, 4);
+}
+
 fn agree(decode: RoiDecode) {
     agree_on(decode, 16);
 }
