@@ -6,8 +6,9 @@
 use anyhow::{bail, Context};
 use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query};
-use sketchgrasp_world::metrics::matches_any;
+use sketchgrasp_world::metrics::{landed_category, matches_any};
 use sketchgrasp_world::metrics::{Metrics, KS};
+use sketchgrasp_world::Category;
 use sketchgrasp_world::SketchSplit;
 use std::path::PathBuf;
 
@@ -109,6 +110,7 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
         set.images.iter().map(|i| (i.id.as_str(), i)).collect();
     let (mut any_hits, mut queries) = (0usize, 0usize);
     let mut misses = MissKinds::default();
+    let mut grounding = Grounding::default();
     let (m, _) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
         if cached.as_ref().is_none_or(|(id, _)| id != q.image_id) {
             let img = image::open(&q.image_path)
@@ -137,6 +139,7 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
         any_hits += best.is_some_and(|g| matches_any(g, &image.all_grasps)) as usize;
         if let (Some(g), Some(target)) = (best, image.by_category.get(&q.category)) {
             misses.count(g, target, &image.all_grasps);
+            grounding.count(q.category, landed_category(g, &image.by_category));
         }
         Ok(grasps)
     })?;
@@ -146,7 +149,50 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
         100.0 * any_hits as f64 / queries.max(1) as f64
     );
     misses.print(queries);
+    grounding.print();
     Ok(m)
+}
+
+/// Where each query's top grasp landed, by the category the sketch asked for: the object whose
+/// ground-truth grasps it overlaps most, or none.
+#[derive(Default)]
+struct Grounding {
+    /// (asked, landed) → queries.
+    counts: std::collections::BTreeMap<(Category, Option<Category>), usize>,
+}
+
+impl Grounding {
+    fn count(&mut self, asked: Category, landed: Option<Category>) {
+        *self.counts.entry((asked, landed)).or_default() += 1;
+    }
+
+    fn print(&self) {
+        let short = |c: &Category| c.name().chars().take(6).collect::<String>();
+        let mut head = format!("{:<24}", "top grasp on (queries):");
+        for c in Category::ALL.iter() {
+            head.push_str(&format!(" {:>6}", short(c)));
+        }
+        println!("{head}   none  on target");
+        for asked in Category::ALL {
+            let row: Vec<usize> = Category::ALL
+                .iter()
+                .map(|l| Some(*l))
+                .chain([None])
+                .map(|l| self.counts.get(&(asked, l)).copied().unwrap_or(0))
+                .collect();
+            let total: usize = row.iter().sum();
+            if total == 0 {
+                continue;
+            }
+            let mut line = format!("{:<24}", format!("  asked {}", asked.name()));
+            for n in &row {
+                line.push_str(&format!(" {n:>6}"));
+            }
+            let on = self.counts.get(&(asked, Some(asked))).copied().unwrap_or(0);
+            line.push_str(&format!(" {:>8.1}%", 100.0 * on as f64 / total as f64));
+            println!("{line}");
+        }
+    }
 }
 
 /// Why a top-1 grasp failed, first matching reason wins.

@@ -230,9 +230,28 @@ impl AuxSeg {
         let w = self.vars["aux_seg.weight"].as_tensor();
         let b = self.vars["aux_seg.bias"].as_tensor();
         let logits = cells.matmul(&w.t()?)?.broadcast_add(b)?;
+        let cell_weights = Tensor::from_vec(balanced_cell_weights(&targets), fh * fw, fc.device())?;
         let targets = Tensor::from_vec(targets, fh * fw, fc.device())?;
-        Ok(Some(candle_nn::loss::cross_entropy(&logits, &targets)?))
+        // Per-cell cross-entropy, −log softmax at the target.
+        let nll = candle_nn::ops::log_softmax(&logits, 1)?
+            .gather(&targets.unsqueeze(1)?, 1)?
+            .squeeze(1)?
+            .neg()?;
+        Ok(Some((nll * cell_weights)?.sum_all()?))
     }
+}
+
+/// Weights of the auxiliary loss's cells: object cells and table cells each get half the weight
+/// (all of it when one kind is missing), spread evenly within the kind. Objects cover a few per
+/// cent of a scene, so a plain mean would teach mostly "table or not", not which category.
+pub fn balanced_cell_weights(targets: &[u32]) -> Vec<f32> {
+    let objects = targets.iter().filter(|&&t| t != 0).count();
+    let table = targets.len() - objects;
+    let share = if objects == 0 || table == 0 { 1.0 } else { 0.5 };
+    targets
+        .iter()
+        .map(|&t| share / if t == 0 { table } else { objects } as f32)
+        .collect()
 }
 
 /// The loss of one scene: trunk once, then per query fusion, RPN, ROI head.
@@ -795,4 +814,69 @@ pub fn train(
         last = Some(report);
     }
     Ok(last)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn balanced_weights_give_objects_and_table_half_each() {
+        let w = balanced_cell_weights(&[0, 0, 0, 0, 0, 0, 3, 5]);
+        assert!(w[..6].iter().all(|&x| (x - 0.5 / 6.0).abs() < 1e-7));
+        assert!(w[6..].iter().all(|&x| (x - 0.25).abs() < 1e-7));
+        let table_only = balanced_cell_weights(&[0; 4]);
+        assert!(table_only.iter().all(|&x| (x - 0.25).abs() < 1e-7));
+        let objects_only = balanced_cell_weights(&[2, 7]);
+        assert!(objects_only.iter().all(|&x| (x - 0.5).abs() < 1e-7));
+    }
+
+    /// The weighted loss against a naive per-cell log-softmax, on a 2 × 3 map with two object cells.
+    #[test]
+    fn aux_loss_matches_a_naive_weighted_cross_entropy() -> Result<()> {
+        let dev = candle_core::Device::Cpu;
+        let (c, fh, fw, stride) = (4usize, 2usize, 3usize, 2usize);
+        let aux = AuxSeg::new(c, 7, &dev)?;
+        let fc_vals: Vec<f32> = (0..c * fh * fw)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) / 3.0)
+            .collect();
+        let fc = Tensor::from_vec(fc_vals.clone(), (1, c, fh, fw), &dev)?;
+        let (width, height) = (fw * stride, fh * stride);
+        let mut labels = vec![0u8; width * height];
+        labels[stride / 2 * width + stride / 2] = 4; // cell (0, 0)
+        labels[(stride + stride / 2) * width + 2 * stride + stride / 2] = 8; // cell (1, 2)
+        let sample = Sample {
+            width,
+            height,
+            rgb: vec![0.0; width * height * 3],
+            queries: Vec::new(),
+            labels,
+        };
+        let got = aux
+            .loss(&fc, &sample, stride)?
+            .expect("labels given")
+            .to_scalar::<f32>()?;
+        let w = aux.vars["aux_seg.weight"].as_tensor().to_vec2::<f32>()?;
+        let b = aux.vars["aux_seg.bias"].as_tensor().to_vec1::<f32>()?;
+        let targets = [4usize, 0, 0, 0, 0, 8];
+        let mut want = 0.0f64;
+        for (cell, &t) in targets.iter().enumerate() {
+            let logits: Vec<f64> = (0..AuxSeg::CLASSES)
+                .map(|k| {
+                    b[k] as f64
+                        + (0..c)
+                            .map(|ch| w[k][ch] as f64 * fc_vals[ch * fh * fw + cell] as f64)
+                            .sum::<f64>()
+                })
+                .collect();
+            let lse = logits.iter().map(|l| l.exp()).sum::<f64>().ln();
+            let weight = if t == 0 { 0.5 / 4.0 } else { 0.5 / 2.0 };
+            want += weight * (lse - logits[t]);
+        }
+        assert!(
+            (got as f64 - want).abs() < 1e-5 * want.abs().max(1.0),
+            "{got} vs {want}"
+        );
+        Ok(())
+    }
 }

@@ -129,6 +129,20 @@ pub fn is_correct(grasp: &Grasp, scene: &Scene, category: Category) -> bool {
         .any(|inst| matches_any(grasp, &inst.grasps))
 }
 
+/// The category whose ground-truth grasps `pred` overlaps most (largest Jaccard), or `None` when it
+/// overlaps no grasp at all: where a top grasp landed, for the sketch-grounding diagnostic.
+pub fn landed_category<'a>(
+    pred: &Grasp,
+    by_category: impl IntoIterator<Item = (&'a Category, &'a Vec<Grasp>)>,
+) -> Option<Category> {
+    by_category
+        .into_iter()
+        .map(|(c, gts)| (*c, gts.iter().map(|t| jaccard(pred, t)).fold(0.0, f32::max)))
+        .filter(|(_, j)| *j > 0.0)
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(c, _)| c)
+}
+
 /// Correctness of each ranked prediction (best first) against the sketched object's grasps.
 pub fn ranked_correctness(ranked: &[Grasp], gts: &[Grasp]) -> Vec<bool> {
     ranked.iter().map(|p| matches_any(p, gts)).collect()
@@ -167,6 +181,30 @@ impl Metrics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_grasp_lands_on_the_category_it_overlaps_most() {
+        let mut by = std::collections::BTreeMap::new();
+        by.insert(Category::Cup, vec![g(10.0, 10.0, 10.0, 10.0, 0.0)]);
+        by.insert(
+            Category::Knife,
+            vec![
+                g(100.0, 10.0, 10.0, 10.0, 0.0),
+                g(14.0, 10.0, 10.0, 10.0, 0.0),
+            ],
+        );
+        // Jaccard 0.54 with the cup's grasp, 0.82 with the knife's second.
+        assert_eq!(
+            landed_category(&g(13.0, 10.0, 10.0, 10.0, 0.0), &by),
+            Some(Category::Knife)
+        );
+        // 0.67 with the cup's, 0.25 with the knife's.
+        assert_eq!(
+            landed_category(&g(8.0, 10.0, 10.0, 10.0, 0.0), &by),
+            Some(Category::Cup)
+        );
+        assert_eq!(landed_category(&g(50.0, 50.0, 10.0, 10.0, 0.0), &by), None);
+    }
 
     fn g(x: f32, y: f32, w: f32, h: f32, t: f32) -> Grasp {
         Grasp {
