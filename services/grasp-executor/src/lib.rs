@@ -344,6 +344,25 @@ pub fn decide(
     cfg: &ExecutorConfig,
     robot: &mut dyn RobotDriver,
 ) -> Decision {
+    let (mut d, chosen) = plan_decision(det, frame, cfg);
+    if let (Some(chosen), Some(f)) = (chosen, frame) {
+        run_robot(&mut d, &chosen, &f.meta, category, robot);
+    }
+    d
+}
+
+/// The grasp a decision executes, as planned.
+pub struct Chosen {
+    pub grasp: GraspRect,
+    pub planned: PlannedGrasp,
+}
+
+/// [`decide`] up to the robot: the command, and the grasp for the robot to execute.
+pub fn plan_decision(
+    det: &GraspDetections,
+    frame: Option<&DepthFrame<'_>>,
+    cfg: &ExecutorConfig,
+) -> (Decision, Option<Chosen>) {
     let mut d = Decision {
         command: None,
         outcome: GraspOutcome::default(),
@@ -355,13 +374,13 @@ pub fn decide(
     let grasps = det.as_slice();
     let Some(top) = grasps.first() else {
         d.outcome.status = outcome_status::NO_GRASP;
-        return d;
+        return (d, None);
     };
     d.outcome.has_grasp = 1;
     d.outcome.grasp = *top;
     d.outcome.status = outcome_status::REJECTED;
     let Some(f) = frame else {
-        return d;
+        return (d, None);
     };
     let (w, h, k) = (
         f.meta.width as usize,
@@ -405,16 +424,29 @@ pub fn decide(
         });
         d.outcome.grasp = *g;
         d.outcome.width_m = p.width_m as f32;
-        let ctx = FrameContext {
-            meta: &f.meta,
-            category,
-        };
-        let (status, grasped) = robot.execute(g, &p, &ctx);
-        d.outcome.status = status;
-        d.outcome.grasped_category = grasped;
-        break;
+        return (
+            d,
+            Some(Chosen {
+                grasp: *g,
+                planned: p,
+            }),
+        );
     }
-    d
+    (d, None)
+}
+
+/// Executes the chosen grasp on the robot and records how it went in the decision's outcome.
+pub fn run_robot(
+    d: &mut Decision,
+    chosen: &Chosen,
+    meta: &FrameMeta,
+    category: &Category,
+    robot: &mut dyn RobotDriver,
+) {
+    let ctx = FrameContext { meta, category };
+    let (status, grasped) = robot.execute(&chosen.grasp, &chosen.planned, &ctx);
+    d.outcome.status = status;
+    d.outcome.grasped_category = grasped;
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -445,8 +477,23 @@ fn execute(
             None
         }
     };
-    let d = decide(det, view.as_ref(), &h.category, cfg, robot);
+    let r = respond(
+        h,
+        t,
+        det,
+        view.as_ref(),
+        cfg,
+        robot,
+        &mut |header, command| {
+            let mut s = commands.publisher.loan_uninit()?.write_payload(*command);
+            *s.user_header_mut() = *header;
+            s.send()?;
+            commands.notify()?;
+            Ok(())
+        },
+    )?;
     // Say which approach is in use when it changes (not every frame).
+    let d = &r.decision;
     if d.approach.is_some() && d.approach != *last_source {
         match &d.table {
             Some(Ok(fit)) => log!(
@@ -468,22 +515,46 @@ fn execute(
             log!(NAME, "frame {}: grasp #{rank} rejected: {e}", h.seq);
         }
     }
-    let mut header = *h;
-    header.mark_received(Stage::GraspExecutor, t);
-    header.mark_computed(Stage::GraspExecutor);
-    if let Some(command) = d.command {
-        let mut s = commands.publisher.loan_uninit()?.write_payload(command);
-        *s.user_header_mut() = header;
-        s.user_header_mut().mark_published(Stage::GraspExecutor);
-        s.send()?;
-        commands.notify()?;
-    }
     let mut s = outcomes.publisher.loan_uninit()?.write_payload(d.outcome);
-    *s.user_header_mut() = header;
-    s.user_header_mut().mark_published(Stage::GraspExecutor);
+    *s.user_header_mut() = r.header;
     s.send()?;
     outcomes.notify()?;
     Ok(())
+}
+
+/// What the executor sends for one detections message: its decision and the header both its
+/// messages carry.
+pub struct Response {
+    pub decision: Decision,
+    pub header: Header,
+}
+
+/// One detections message (received at `t`) → the decision, its command handed to
+/// `send_command` before the robot executes it, and the header of both messages. The
+/// executor's stage ends when the decision is out: its stamps are taken before the robot runs
+/// (seconds on a real arm; the simulated robot regenerates the scene to judge the grasp), so
+/// robot time is not counted as pipeline latency.
+pub fn respond(
+    h: &Header,
+    t: u64,
+    det: &GraspDetections,
+    frame: Option<&DepthFrame<'_>>,
+    cfg: &ExecutorConfig,
+    robot: &mut dyn RobotDriver,
+    send_command: &mut dyn FnMut(&Header, &GraspCommand) -> anyhow::Result<()>,
+) -> anyhow::Result<Response> {
+    let (mut decision, chosen) = plan_decision(det, frame, cfg);
+    let mut header = *h;
+    header.mark_received(Stage::GraspExecutor, t);
+    header.mark_computed(Stage::GraspExecutor);
+    header.mark_published(Stage::GraspExecutor);
+    if let Some(command) = &decision.command {
+        send_command(&header, command)?;
+    }
+    if let (Some(chosen), Some(f)) = (chosen, frame) {
+        run_robot(&mut decision, &chosen, &f.meta, &h.category, robot);
+    }
+    Ok(Response { decision, header })
 }
 
 #[cfg(test)]
@@ -791,6 +862,78 @@ mod tests {
             theta_deg: 0.0,
             score: 1.0,
         }
+    }
+
+    /// A robot that notes when it ran.
+    struct ClockedRobot {
+        ran_at_ns: Option<u64>,
+    }
+
+    impl RobotDriver for ClockedRobot {
+        fn execute(
+            &mut self,
+            _: &GraspRect,
+            _: &PlannedGrasp,
+            _: &FrameContext<'_>,
+        ) -> (u32, Category) {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+            self.ran_at_ns = Some(sketchgrasp_service_runtime::now_ns());
+            (outcome_status::HIT, Category::new("banana").unwrap())
+        }
+    }
+
+    #[test]
+    fn the_command_goes_out_stamped_before_the_robot_runs() {
+        let (depth, meta) = block_frame();
+        let frame = DepthFrame {
+            meta,
+            depth_mm: &depth,
+        };
+        let mut robot = ClockedRobot { ran_at_ns: None };
+        let mut sent = Vec::new();
+        let t = sketchgrasp_service_runtime::now_ns();
+        let r = respond(
+            &Header::default(),
+            t,
+            &detections(&[across(54.0)]),
+            Some(&frame),
+            &ExecutorConfig::default(),
+            &mut robot,
+            &mut |h, c| {
+                sent.push((*h, *c));
+                Ok(())
+            },
+        )
+        .unwrap();
+        let ran_at = robot.ran_at_ns.expect("the robot executed the grasp");
+        assert_eq!(r.decision.outcome.status, outcome_status::HIT);
+        // One command, sent before the robot ran, with the outcome's header.
+        assert_eq!(sent.len(), 1);
+        assert_eq!(Some(sent[0].1), r.decision.command);
+        assert_eq!(sent[0].0, r.header);
+        let stamp = r.header.stamp(Stage::GraspExecutor);
+        assert_eq!(stamp.received_ns, t);
+        assert!(t <= stamp.computed_ns && stamp.computed_ns <= stamp.published_ns);
+        assert!(
+            stamp.published_ns < ran_at,
+            "the stage stamps include the robot's time"
+        );
+
+        // No grasp: no command, the robot never runs, the outcome is still stamped.
+        let mut robot = ClockedRobot { ran_at_ns: None };
+        let r = respond(
+            &Header::default(),
+            t,
+            &GraspDetections::default(),
+            Some(&frame),
+            &ExecutorConfig::default(),
+            &mut robot,
+            &mut |_, _| panic!("no command expected"),
+        )
+        .unwrap();
+        assert!(robot.ran_at_ns.is_none());
+        assert_eq!(r.decision.outcome.status, outcome_status::NO_GRASP);
+        assert!(r.header.stamp(Stage::GraspExecutor).published_ns >= t);
     }
 
     #[test]

@@ -1,0 +1,50 @@
+"""Linear probe of Fc: how well each cell names the category of the object under it.
+
+Fits a least-squares 8-way classifier on the object cells of one dump and scores it on another
+(both from `cargo run --release -p sketchgrasp --example fc_probe`). Usage:
+    .venv/bin/python scripts/fc_probe.py TRAIN_DUMP TEST_DUMP CHANNELS [--context]
+`--context` adds the 8 neighbouring cells' features (a 3×3 window) to each cell's.
+"""
+import argparse
+
+import numpy as np
+
+CATEGORIES = "apple banana cup knife mouse screwdriver toothbrush toothpaste".split()
+
+
+def load(path, channels, fh=30, fw=40):
+    rows = np.fromfile(path, dtype=np.float32).reshape(-1, fh, fw, channels + 2)
+    return rows[..., 0].view(np.int32), rows[..., 2:]
+
+
+def with_context(x):
+    n, h, w, c = x.shape
+    p = np.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
+    return np.concatenate([p[:, dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)], -1)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("train")
+    ap.add_argument("test")
+    ap.add_argument("channels", type=int)
+    ap.add_argument("--context", action="store_true")
+    a = ap.parse_args()
+    (yt, xt), (ya, xa) = load(a.train, a.channels), load(a.test, a.channels)
+    if a.context:
+        xt, xa = with_context(xt), with_context(xa)
+    mt, ma = yt >= 0, ya >= 0
+    xt, yt, xa, ya = xt[mt], yt[mt], xa[ma], ya[ma]
+    mu, sd = xt.mean(0), xt.std(0) + 1e-6
+    design = lambda x: np.c_[(x - mu) / sd, np.ones(len(x))]
+    w = np.linalg.lstsq(design(xt), np.eye(len(CATEGORIES))[yt], rcond=1e-6)[0]
+    pred = np.argmax(design(xa) @ w, 1)
+    print(f"object cells: {len(yt)} fitted, {len(ya)} scored; accuracy {100 * (pred == ya).mean():.1f} %")
+    for i, c in enumerate(CATEGORIES):
+        sel = ya == i
+        if sel.any():
+            print(f"  {c:<12} {100 * (pred[sel] == i).mean():5.1f} % of {sel.sum()} cells")
+
+
+if __name__ == "__main__":
+    main()
