@@ -2,8 +2,9 @@
 
 Fits a least-squares 8-way classifier on the object cells of one dump and scores it on another
 (both from `cargo run --release -p sketchgrasp --example fc_probe`). Usage:
-    .venv/bin/python scripts/fc_probe.py TRAIN_DUMP TEST_DUMP CHANNELS [--context]
-`--context` adds the 8 neighbouring cells' features (a 3×3 window) to each cell's.
+    .venv/bin/python scripts/fc_probe.py TRAIN_DUMP TEST_DUMP CHANNELS [--grid HxW] [--context]
+`--grid` is Fc's size (the example prints it; 30x40 is stride 8 at 320×240). `--context` adds
+the 8 neighbouring cells' features (a 3×3 window) to each cell's.
 """
 import argparse
 
@@ -12,7 +13,7 @@ import numpy as np
 CATEGORIES = "apple banana cup knife mouse screwdriver toothbrush toothpaste".split()
 
 
-def load(path, channels, fh=30, fw=40):
+def load(path, channels, fh, fw):
     rows = np.fromfile(path, dtype=np.float32).reshape(-1, fh, fw, channels + 2)
     return rows[..., 0].view(np.int32), rows[..., 2:]
 
@@ -28,9 +29,11 @@ def main():
     ap.add_argument("train")
     ap.add_argument("test")
     ap.add_argument("channels", type=int)
+    ap.add_argument("--grid", default="30x40")
     ap.add_argument("--context", action="store_true")
     a = ap.parse_args()
-    (yt, xt), (ya, xa) = load(a.train, a.channels), load(a.test, a.channels)
+    fh, fw = (int(v) for v in a.grid.split("x"))
+    (yt, xt), (ya, xa) = load(a.train, a.channels, fh, fw), load(a.test, a.channels, fh, fw)
     if a.context:
         xt, xa = with_context(xt), with_context(xa)
     mt, ma = yt >= 0, ya >= 0

@@ -23,11 +23,13 @@ fn main() -> anyhow::Result<()> {
     let cfg = sketchgrasp_world::SceneConfig::with_size(w as u32, h as u32);
     let file = std::fs::File::create(out).with_context(|| format!("creating {out}"))?;
     let mut f = std::io::BufWriter::new(file);
+    let mut grid = (0, 0);
     for s in 0..scenes {
         let scene = sketchgrasp_world::Scene::generate(&cfg, seed + s)?;
         let (fc, _) = net.encode_frame(&scene.rgb, w, h)?;
         let shape = fc.shape();
         let stride = w / shape.w;
+        grid = (shape.h, shape.w);
         for y in 0..shape.h {
             for x in 0..shape.w {
                 let (px, py) = (x * stride + stride / 2, y * stride + stride / 2);
@@ -46,7 +48,9 @@ fn main() -> anyhow::Result<()> {
     }
     f.flush()?;
     println!(
-        "{scenes} scenes, {} channels per cell",
+        "{scenes} scenes, Fc {}x{} (--grid), {} channels per cell",
+        grid.0,
+        grid.1,
         net.config().trunk.out_channels()
     );
     Ok(())
