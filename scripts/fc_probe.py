@@ -1,6 +1,7 @@
 """Linear probe of Fc: how well each cell names the category of the object under it.
 
-Fits a least-squares 8-way classifier on the object cells of one dump and scores it on another
+Fits an 8-way logistic regression (softmax, full-batch gradient descent with momentum, a little
+L2) on the standardised object cells of one dump and scores it on another
 (both from `cargo run --release -p sketchgrasp --example fc_probe`). Usage:
     .venv/bin/python scripts/fc_probe.py TRAIN_DUMP TEST_DUMP CHANNELS [--grid HxW] [--context]
 `--grid` is Fc's size (the example prints it; 30x40 is stride 8 at 320×240). `--context` adds
@@ -24,6 +25,22 @@ def with_context(x):
     return np.concatenate([p[:, dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)], -1)
 
 
+def fit_softmax(x, y, k, iters=500, lr=0.5, l2=1e-4):
+    n, d = x.shape
+    w, b = np.zeros((d, k)), np.zeros(k)
+    vw, vb = np.zeros_like(w), np.zeros_like(b)
+    onehot = np.eye(k)[y]
+    for _ in range(iters):
+        z = x @ w + b
+        p = np.exp(z - z.max(1, keepdims=True))
+        p /= p.sum(1, keepdims=True)
+        g = (p - onehot) / n
+        vw = 0.9 * vw + x.T @ g + l2 * w
+        vb = 0.9 * vb + g.sum(0)
+        w, b = w - lr * vw, b - lr * vb
+    return w, b
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("train")
@@ -39,9 +56,11 @@ def main():
     mt, ma = yt >= 0, ya >= 0
     xt, yt, xa, ya = xt[mt], yt[mt], xa[ma], ya[ma]
     mu, sd = xt.mean(0), xt.std(0) + 1e-6
-    design = lambda x: np.c_[(x - mu) / sd, np.ones(len(x))]
-    w = np.linalg.lstsq(design(xt), np.eye(len(CATEGORIES))[yt], rcond=1e-6)[0]
-    pred = np.argmax(design(xa) @ w, 1)
+    xt, xa = (xt - mu) / sd, (xa - mu) / sd
+    w, b = fit_softmax(xt, yt, len(CATEGORIES))
+    pred = np.argmax(xa @ w + b, 1)
+    fitted = (np.argmax(xt @ w + b, 1) == yt).mean()
+    print(f"fitted cells: {100 * fitted:.1f} % right")
     print(f"object cells: {len(yt)} fitted, {len(ya)} scored; accuracy {100 * (pred == ya).mean():.1f} %")
     for i, c in enumerate(CATEGORIES):
         sel = ya == i
