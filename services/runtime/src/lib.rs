@@ -552,7 +552,8 @@ impl StampExt for Header {
     fn mark_computed(&mut self, stage: types::Stage) {
         self.stamp_mut(stage).computed_ns = now_ns();
     }
-    /// Taken immediately before `send()`: the header cannot change after it.
+    /// Taken immediately before the stage's first `send()`: the header cannot change after it
+    /// (a later message of the same stage, such as the executor's outcome, carries it as is).
     fn mark_published(&mut self, stage: types::Stage) {
         self.stamp_mut(stage).published_ns = now_ns();
     }
