@@ -1,7 +1,9 @@
 //! `sketchgrasp eval`: the paper's evaluation (Table I: R@k and P@k, k = 1, 3, 5, 10).
 //!
 //! The predictor is one of: a model directory (`--weights`, the detector's staged network), a
-//! predictions file made elsewhere (`--predictions`), or the sketch-agnostic baseline.
+//! predictions file made elsewhere (`--predictions`), or the sketch-agnostic baseline. A model's
+//! grasps can be saved in the predictions format (`--save-predictions`), to re-rank or score them
+//! elsewhere and back here.
 
 use anyhow::{bail, Context};
 use sketchgrasp_model::grasp::Grasp;
@@ -43,6 +45,9 @@ pub struct Args {
     /// Grasps asked of the model per query.
     #[arg(long, default_value_t = 10)]
     top_k: usize,
+    /// Also write the model's grasps per query, in the format `--predictions` reads.
+    #[arg(long, value_name = "FILE.json", requires = "weights")]
+    save_predictions: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -78,10 +83,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let (m, _) = set.evaluate(set.sketch_agnostic(0))?;
         ("sketch-agnostic".to_string(), m)
     } else if let Some(dir) = &a.weights {
-        (
-            format!("model {}", dir.display()),
-            evaluate_model(&set, dir, a.top_k)?,
-        )
+        let (metrics, predictions) = evaluate_model(&set, dir, a.top_k)?;
+        if let Some(out) = &a.save_predictions {
+            std::fs::write(out, predictions_json(&predictions).to_string())
+                .with_context(|| format!("writing {}", out.display()))?;
+        }
+        (format!("model {}", dir.display()), metrics)
     } else {
         bail!(
             "choose a predictor: --weights DIR, --predictions FILE or --baseline sketch-agnostic"
@@ -95,7 +102,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow::Result<Metrics> {
+/// One query's grasps: (image id, asked category, grasps in the image's pixels).
+type QueryGrasps = (String, Category, Vec<Grasp>);
+
+fn evaluate_model(
+    set: &EvalSet,
+    dir: &std::path::Path,
+    top_k: usize,
+) -> anyhow::Result<(Metrics, Vec<QueryGrasps>)> {
     use sketchgrasp_detector::Network;
     use sketchgrasp_sketch::{Sketch, Stroke};
     let net =
@@ -111,6 +125,7 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
     let (mut any_hits, mut queries) = (0usize, 0usize);
     let mut misses = MissKinds::default();
     let mut grounding = Grounding::default();
+    let mut predictions = Vec::new();
     let (m, _) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
         if cached.as_ref().is_none_or(|(id, _)| id != q.image_id) {
             let img = image::open(&q.image_path)
@@ -141,6 +156,7 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
             misses.count(g, target, &image.all_grasps);
             grounding.count(q.category, landed_category(g, &image.by_category));
         }
+        predictions.push((q.image_id.to_string(), q.category, grasps.clone()));
         Ok(grasps)
     })?;
     println!(
@@ -150,7 +166,25 @@ fn evaluate_model(set: &EvalSet, dir: &std::path::Path, top_k: usize) -> anyhow:
     );
     misses.print(queries);
     grounding.print();
-    Ok(m)
+    Ok((m, predictions))
+}
+
+/// The predictions file `--predictions` reads (`sketchgrasp_world::eval::parse_predictions`).
+fn predictions_json(predictions: &[QueryGrasps]) -> serde_json::Value {
+    let entries: Vec<serde_json::Value> = predictions
+        .iter()
+        .map(|(image, category, grasps)| {
+            let grasps: Vec<serde_json::Value> = grasps
+                .iter()
+                .map(|g| {
+                    serde_json::json!({"x": g.x, "y": g.y, "w": g.w, "h": g.h,
+                        "theta_deg": g.theta_deg, "score": g.score})
+                })
+                .collect();
+            serde_json::json!({"image": image, "category": category.name(), "grasps": grasps})
+        })
+        .collect();
+    serde_json::json!({ "predictions": entries })
 }
 
 /// Where each query's top grasp landed, by the category the sketch asked for: the object whose
@@ -277,4 +311,70 @@ fn to_json(split: SketchSplit, m: &Metrics) -> serde_json::Value {
         obj.insert(format!("P@{k}"), m.precision[i].into());
     }
     serde_json::Value::Object(obj)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sketchgrasp_world::dataset::{write_dataset, DatasetConfig};
+    use sketchgrasp_world::SceneConfig;
+
+    fn args(data: &std::path::Path) -> Args {
+        Args {
+            data: data.to_path_buf(),
+            split: "testA".into(),
+            image_set: "test".into(),
+            weights: None,
+            predictions: None,
+            baseline: None,
+            json: None,
+            top_k: 10,
+            save_predictions: None,
+        }
+    }
+
+    #[test]
+    fn saved_predictions_score_the_same_as_the_model() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        let cfg = DatasetConfig {
+            scenes: 4,
+            seed: 5,
+            scene: SceneConfig::with_size(320, 240),
+            test_fraction: 0.5,
+            sketches: [3, 2, 2],
+        };
+        write_dataset(&data, &cfg, |_| {}).unwrap();
+        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default");
+        let (saved, direct, rescored) = (
+            dir.path().join("p.json"),
+            dir.path().join("a.json"),
+            dir.path().join("b.json"),
+        );
+        run(Args {
+            weights: Some(model),
+            json: Some(direct.clone()),
+            save_predictions: Some(saved.clone()),
+            ..args(&data)
+        })
+        .unwrap();
+        run(Args {
+            predictions: Some(saved.clone()),
+            json: Some(rescored.clone()),
+            ..args(&data)
+        })
+        .unwrap();
+        let read = |p: &std::path::Path| -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        let file = read(&saved);
+        let entries = file["predictions"].as_array().unwrap();
+        assert!(!entries.is_empty());
+        assert!(entries
+            .iter()
+            .all(|e| e["grasps"].as_array().unwrap().len() == 10));
+        // Something to compare: the model finds some of the grasps on these scenes.
+        assert!(read(&direct)["R@10"].as_f64().unwrap() > 0.0);
+        assert_eq!(read(&direct), read(&rescored));
+    }
 }
