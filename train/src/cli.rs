@@ -4,7 +4,8 @@
 //! Data: `--data synthetic:SEED` draws synthetic-world scenes and train-split sketches from SEED
 //! on the fly (what a CPU run wants: no dataset on disk); `--data DIR` reads a VMRD-layout dataset
 //! (`sketchgrasp world generate` writes one); `--data toy:SEED` is a tiny stand-in world for smoke
-//! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier;
+//! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier,
+//! `--pretrain-trunk N` the trunk alone on object crops (synthetic data);
 //! `--init-from DIR` instead starts from trained weights (fine-tuning, e.g. at stride 8).
 //! Two optional levers, measured in `models/default/MODEL_CARD.md`: `--other-negatives` (the other
 //! objects' grasps as background ROIs) and `--aux-seg W` (a training-only per-cell category head).
@@ -88,12 +89,19 @@ pub struct Args {
     /// detection loss (fresh runs only; 0 = end to end from the start).
     #[arg(long, default_value_t = 0)]
     pretrain_sketch: u64,
+    /// Pretrain the trunk as a category classifier on object crops for this many steps before
+    /// the detection loss (fresh runs only, data with masks; 0 = off).
+    #[arg(long, default_value_t = 0)]
+    pretrain_trunk: u64,
+    /// Object crops per trunk-pretraining step.
+    #[arg(long, default_value_t = 16)]
+    pretrain_trunk_batch: usize,
     /// Only evaluate the model in `--out` (no training).
     #[arg(long)]
     eval_only: bool,
     /// Start a fresh run from the weights in this model directory (its `model.safetensors`;
     /// every tensor name and shape must match `--config`, which may differ in shape-free
-    /// settings such as `trunk.output_stride` or the decode). Skips `--pretrain-sketch`.
+    /// settings such as `trunk.output_stride` or the decode). Skips the pretraining stages.
     #[arg(long)]
     init_from: Option<PathBuf>,
 }
@@ -174,6 +182,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         queries_per_image: args.queries_per_image.max(1),
         warmup: args.warmup,
         sketch_pretrain_steps: args.pretrain_sketch,
+        trunk_pretrain_steps: args.pretrain_trunk,
         roi_other_negatives: args.other_negatives,
         aux_seg_weight: args.aux_seg,
         ..TrainConfig::default()
@@ -259,6 +268,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             None => {
                 eprintln!("--pretrain-sketch: this data source has no labelled sketches; skipped")
             }
+        }
+    }
+    if fresh && args.init_from.is_none() && cfg.trunk_pretrain_steps > 0 {
+        let pbar = ProgressBar::new(cfg.trunk_pretrain_steps);
+        let batch = args.pretrain_trunk_batch.max(1);
+        let last = trainer::pretrain_trunk(&net, source, &cfg, batch, &mut |step, loss, acc| {
+            pbar.set_position(step);
+            pbar.set_message(format!(
+                "trunk pretraining: loss {loss:.3} accuracy {acc:.2}"
+            ));
+            if pbar.is_hidden() && step.is_multiple_of(50) {
+                eprintln!("trunk pretraining step {step} loss {loss:.3} accuracy {acc:.2}");
+            }
+        })?;
+        pbar.finish();
+        match last {
+            Some((loss, acc)) => eprintln!(
+                "trunk pretrained: {} steps, last loss {loss:.3}, batch accuracy {acc:.2}",
+                cfg.trunk_pretrain_steps
+            ),
+            None => eprintln!("--pretrain-trunk: this data source has no object masks; skipped"),
         }
     }
     trainer::train(&net, source, &cfg, &args.out, args.resume, &mut on_step)?;

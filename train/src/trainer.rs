@@ -64,6 +64,10 @@ pub struct TrainConfig {
     /// Weight of the auxiliary per-cell category segmentation loss on Fc ([`AuxSeg`]); 0 is off.
     #[serde(default)]
     pub aux_seg_weight: f32,
+    /// Steps of trunk pretraining (category classification of object crops, [`pretrain_trunk`])
+    /// before the detection loss; 0 is off.
+    #[serde(default)]
+    pub trunk_pretrain_steps: u64,
 }
 
 impl Default for TrainConfig {
@@ -94,6 +98,7 @@ impl Default for TrainConfig {
             sketch_pretrain_steps: 0,
             roi_other_negatives: false,
             aux_seg_weight: 0.0,
+            trunk_pretrain_steps: 0,
         }
     }
 }
@@ -720,6 +725,215 @@ pub fn pretrain_sketch(
     Ok(last)
 }
 
+/// One object crop for trunk pretraining: `size × size` RGB in [0, 1] (HWC), the object's mask
+/// over the crop, and its category index.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObjectCrop {
+    pub rgb: Vec<f32>,
+    pub mask: Vec<bool>,
+    pub category: u32,
+}
+
+/// A `size × size` window on every category seen in `sample` (its pixels' bounding-box centre,
+/// the window kept inside the image), with that category's mask. Needs the per-pixel labels and
+/// an image at least `size` on each side; otherwise none.
+pub fn object_crops(sample: &Sample, size: usize) -> Vec<ObjectCrop> {
+    let (w, h) = (sample.width, sample.height);
+    if sample.labels.len() != w * h || w < size || h < size {
+        return Vec::new();
+    }
+    // Per label: min x, min y, max x, max y.
+    let mut bounds: BTreeMap<u8, [usize; 4]> = BTreeMap::new();
+    for (i, &l) in sample.labels.iter().enumerate() {
+        if l == 0 {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        let b = bounds.entry(l).or_insert([x, y, x, y]);
+        *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+    }
+    bounds
+        .into_iter()
+        .map(|(label, [x0, y0, x1, y1])| {
+            let left = ((x0 + x1) / 2).saturating_sub(size / 2).min(w - size);
+            let top = ((y0 + y1) / 2).saturating_sub(size / 2).min(h - size);
+            let mut rgb = Vec::with_capacity(size * size * 3);
+            let mut mask = Vec::with_capacity(size * size);
+            for y in top..top + size {
+                let row = (y * w + left) * 3;
+                rgb.extend_from_slice(&sample.rgb[row..row + size * 3]);
+                mask.extend(
+                    sample.labels[y * w + left..y * w + left + size]
+                        .iter()
+                        .map(|&l| l == label),
+                );
+            }
+            ObjectCrop {
+                rgb,
+                mask,
+                category: label as u32 - 1,
+            }
+        })
+        .collect()
+}
+
+/// Per crop, the weights of Fc's `fh × fw` cells for pooling: the cells whose centre pixel is on
+/// the object, evenly; every cell when none is (an object thinner than a cell).
+pub fn crop_cell_weights(mask: &[bool], size: usize, stride: usize) -> Vec<f32> {
+    let cells = size / stride;
+    let on: Vec<bool> = (0..cells * cells)
+        .map(|i| {
+            let (y, x) = (
+                (i / cells) * stride + stride / 2,
+                (i % cells) * stride + stride / 2,
+            );
+            mask[y.min(size - 1) * size + x.min(size - 1)]
+        })
+        .collect();
+    let n = on.iter().filter(|&&b| b).count();
+    on.iter()
+        .map(|&b| match n {
+            0 => 1.0 / on.len() as f32,
+            _ => b as u8 as f32 / n as f32,
+        })
+        .collect()
+}
+
+/// Tiles per row of a mosaic of `n` crops: as square as it gets.
+fn mosaic_columns(n: usize) -> usize {
+    (n as f64).sqrt().ceil() as usize
+}
+
+/// The crops tiled into one image (the trunk takes one), [`mosaic_columns`] across, row by row:
+/// (RGB HWC, width, height). Neighbours in the mosaic act like the clutter of a scene.
+pub fn tile_crops(crops: &[ObjectCrop], size: usize) -> (Vec<f32>, usize, usize) {
+    let cols = mosaic_columns(crops.len());
+    let (mw, mh) = (cols * size, crops.len().div_ceil(cols) * size);
+    let mut mosaic = vec![0.0f32; mw * mh * 3];
+    for (i, crop) in crops.iter().enumerate() {
+        let (ox, oy) = ((i % cols) * size, (i / cols) * size);
+        for y in 0..size {
+            let dst = ((oy + y) * mw + ox) * 3;
+            mosaic[dst..dst + size * 3]
+                .copy_from_slice(&crop.rgb[y * size * 3..(y + 1) * size * 3]);
+        }
+    }
+    (mosaic, mw, mh)
+}
+
+/// Row `i` (of `crops.len()`): crop `i`'s pooling weights ([`crop_cell_weights`]) over the cells
+/// of the mosaic's Fc at `stride`, zero outside its tile.
+pub fn mosaic_cell_weights(crops: &[ObjectCrop], size: usize, stride: usize) -> Vec<f32> {
+    let cols = mosaic_columns(crops.len());
+    let cell = size / stride;
+    let fw = cols * cell;
+    let cells = fw * crops.len().div_ceil(cols) * cell;
+    let mut weights = vec![0.0f32; crops.len() * cells];
+    for (i, crop) in crops.iter().enumerate() {
+        let (cx, cy) = ((i % cols) * cell, (i / cols) * cell);
+        for (j, wt) in crop_cell_weights(&crop.mask, size, stride)
+            .into_iter()
+            .enumerate()
+        {
+            weights[i * cells + (cy + j / cell) * fw + cx + j % cell] = wt;
+        }
+    }
+    weights
+}
+
+/// Scenes for trunk pretraining come from this far into the source's stream, away from the
+/// iterations detection training draws.
+const TRUNK_PRETRAIN_SCENES: u64 = 1 << 40;
+
+/// Pretrain the trunk alone: `cfg.trunk_pretrain_steps` steps of category classification over
+/// batches of `batch` object crops ([`object_crops`], a fifth of the input width on a side, with
+/// the training augmentation), through a throw-away linear classifier on Fc pooled over the
+/// object's cells ([`crop_cell_weights`]). The stand-in for the paper's ImageNet-pretrained
+/// trunk: a crop batch holds many more objects per second of compute than one scene per step.
+/// Returns the last step's (loss, batch accuracy), or `None` when the source has no masks.
+pub fn pretrain_trunk(
+    net: &Network,
+    source: &mut dyn DataSource,
+    cfg: &TrainConfig,
+    batch: usize,
+    on_step: &mut dyn FnMut(u64, f32, f32),
+) -> Result<Option<(f32, f32)>> {
+    let dev = &net.device;
+    let c = net.config.trunk.out_channels();
+    let stride = net.config.trunk.stride();
+    let size = (net.config.input.width / 5 / 16).max(1) * 16;
+    let batch = batch.max(1);
+    let classes = sketchgrasp_world::Category::ALL.len();
+    let mut init = crate::net::Init::new(cfg.seed ^ 0x7A0C);
+    let w = Var::from_tensor(&Tensor::from_vec(
+        init.normal(classes * c, 0.01),
+        (classes, c),
+        dev,
+    )?)?;
+    let b = Var::zeros(classes, DType::F32, dev)?;
+    let trunk = |k: &str| ["conv1.", "bn1.", "layer"].iter().any(|p| k.starts_with(p));
+    let mut vars: BTreeMap<String, Var> = net
+        .params
+        .vars
+        .iter()
+        .filter(|(k, _)| trunk(k))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    vars.insert("pretrain.trunk_classifier.weight".into(), w.clone());
+    vars.insert("pretrain.trunk_classifier.bias".into(), b.clone());
+    let mut sgd = Sgd::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7A0C_7A0C);
+    let (mut scene, mut pending) = (TRUNK_PRETRAIN_SCENES, Vec::<ObjectCrop>::new());
+    let mut last = None;
+    for step in 0..cfg.trunk_pretrain_steps {
+        let mut empty_scenes = 0;
+        while pending.len() < batch {
+            let mut sample = source.sample(scene)?;
+            scene += 1;
+            cfg.augment.apply(&mut sample, &mut rng);
+            let crops = object_crops(&sample, size);
+            if crops.is_empty() {
+                empty_scenes += 1;
+                if empty_scenes == 16 {
+                    return Ok(None);
+                }
+            }
+            pending.extend(crops);
+        }
+        let crops: Vec<ObjectCrop> = pending.drain(..batch).collect();
+        let (mosaic, mw, mh) = tile_crops(&crops, size);
+        let fc = net.trunk(&net.image_tensor(&mosaic, mh, mw)?, true)?;
+        let cells = fc.dim(2)? * fc.dim(3)?;
+        let weights = mosaic_cell_weights(&crops, size, stride);
+        let weights = Tensor::from_vec(weights, (batch, cells), dev)?;
+        let pooled = weights.matmul(&fc.reshape((c, cells))?.t()?)?;
+        let logits = pooled
+            .matmul(&w.as_tensor().t()?)?
+            .broadcast_add(b.as_tensor())?;
+        let labels: Vec<u32> = crops.iter().map(|crop| crop.category).collect();
+        let target = Tensor::from_vec(labels.clone(), batch, dev)?;
+        let loss = candle_nn::loss::cross_entropy(&logits, &target)?;
+        let pred: Vec<u32> = logits.argmax(1)?.to_vec1()?;
+        let correct = pred.iter().zip(&labels).filter(|(p, l)| p == l).count();
+        let accuracy = correct as f32 / batch as f32;
+        let value = loss.to_scalar::<f32>()?;
+        if !value.is_finite() {
+            return Err(TrainError::Diverged {
+                iteration: 0,
+                loss: value,
+                parts: format!("trunk pretraining step {step}"),
+                last_good: 0,
+                dir: String::new(),
+            });
+        }
+        let grads = loss.backward()?;
+        sgd.step(&vars, &grads, cfg, cfg.lr)?;
+        on_step(step + 1, value, accuracy);
+        last = Some((value, accuracy));
+    }
+    Ok(last)
+}
+
 /// Train `net` on `source` for `cfg.iterations` iterations, resuming from `out`'s checkpoint when
 /// `resume` is set. `on_step` sees every step (the CLI's progress bar). Returns the last report.
 pub fn train(
@@ -829,6 +1043,115 @@ mod tests {
         assert!(table_only.iter().all(|&x| (x - 0.25).abs() < 1e-7));
         let objects_only = balanced_cell_weights(&[2, 7]);
         assert!(objects_only.iter().all(|&x| (x - 0.5).abs() < 1e-7));
+    }
+
+    /// A 40 × 30 scene with a cup (label 3) in a box and a knife (label 4) at the right edge.
+    fn two_object_scene() -> Sample {
+        let (width, height) = (40usize, 30usize);
+        let rgb: Vec<f32> = (0..width * height * 3).map(|i| i as f32).collect();
+        let mut labels = vec![0u8; width * height];
+        for y in 10..14 {
+            for x in 6..12 {
+                labels[y * width + x] = 3;
+            }
+        }
+        for y in 2..28 {
+            labels[y * width + 38] = 4;
+        }
+        Sample {
+            width,
+            height,
+            rgb,
+            queries: Vec::new(),
+            labels,
+        }
+    }
+
+    #[test]
+    fn object_crops_centre_each_category_and_stay_inside_the_image() {
+        let scene = two_object_scene();
+        let size = 16;
+        let crops = object_crops(&scene, size);
+        assert_eq!(crops.len(), 2);
+        // (crop, category, top-left corner expected in the scene)
+        for (crop, category, (left, top)) in [(&crops[0], 2, (0, 3)), (&crops[1], 3, (24, 6))] {
+            assert_eq!(crop.category, category);
+            for y in 0..size {
+                for x in 0..size {
+                    let (sx, sy) = (left + x, top + y);
+                    let at = sy * scene.width + sx;
+                    assert_eq!(
+                        crop.mask[y * size + x],
+                        scene.labels[at] as u32 == category + 1
+                    );
+                    for ch in 0..3 {
+                        assert_eq!(crop.rgb[(y * size + x) * 3 + ch], scene.rgb[at * 3 + ch]);
+                    }
+                }
+            }
+        }
+        // No masks, or an image smaller than a crop: none.
+        let mut bare = two_object_scene();
+        bare.labels.clear();
+        assert!(object_crops(&bare, size).is_empty());
+        assert!(object_crops(&scene, 32).is_empty());
+    }
+
+    #[test]
+    fn mosaic_weights_pool_each_crop_over_its_own_object_cells() {
+        let (size, stride) = (16usize, 4usize);
+        let scene = two_object_scene();
+        let mut crops = object_crops(&scene, size);
+        // A third crop whose object misses every cell centre: pooled over its whole tile.
+        crops.push(ObjectCrop {
+            rgb: vec![0.5; size * size * 3],
+            mask: (0..size * size).map(|i| i == 0).collect(),
+            category: 5,
+        });
+        let (mosaic, mw, mh) = tile_crops(&crops, size);
+        assert_eq!((mw, mh), (2 * size, 2 * size));
+        assert_eq!(mosaic.len(), mw * mh * 3);
+        // Naive: paint each crop's index where its object is, in mosaic pixels; a cell belongs to
+        // crop i's object when its centre pixel is painted i.
+        let mut owner = vec![usize::MAX; mw * mh];
+        let mut tile = vec![usize::MAX; mw * mh];
+        for (i, crop) in crops.iter().enumerate() {
+            let (ox, oy) = ((i % 2) * size, (i / 2) * size);
+            for y in 0..size {
+                for x in 0..size {
+                    tile[(oy + y) * mw + ox + x] = i;
+                    if crop.mask[y * size + x] {
+                        owner[(oy + y) * mw + ox + x] = i;
+                    }
+                    let px = ((oy + y) * mw + ox + x) * 3;
+                    assert_eq!(&mosaic[px..px + 3], &crop.rgb[(y * size + x) * 3..][..3]);
+                }
+            }
+        }
+        let (fw, fh) = (mw / stride, mh / stride);
+        let weights = mosaic_cell_weights(&crops, size, stride);
+        assert_eq!(weights.len(), crops.len() * fw * fh);
+        for i in 0..crops.len() {
+            let centre =
+                |k: usize| (k / fw * stride + stride / 2) * mw + k % fw * stride + stride / 2;
+            let on: Vec<usize> = (0..fw * fh).filter(|&k| owner[centre(k)] == i).collect();
+            let mine: Vec<usize> = if on.is_empty() {
+                (0..fw * fh).filter(|&k| tile[centre(k)] == i).collect()
+            } else {
+                on
+            };
+            for k in 0..fw * fh {
+                let want = if mine.contains(&k) {
+                    1.0 / mine.len() as f32
+                } else {
+                    0.0
+                };
+                assert!(
+                    (weights[i * fw * fh + k] - want).abs() < 1e-7,
+                    "crop {i} cell {k}"
+                );
+            }
+        }
     }
 
     /// The weighted loss against a naive per-cell log-softmax, on a 2 × 3 map with two object cells.
