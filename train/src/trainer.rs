@@ -650,6 +650,39 @@ fn remember(recent: &mut Vec<SketchGraph>, sample: &Sample, cfg: &TrainConfig) {
     recent.truncate(cfg.sketch_bn_batch);
 }
 
+/// One step of a pretraining stage: a linear classifier `(w, b)` on `features` (`[B, C]`),
+/// cross-entropy against `labels`, an SGD step at `lr` on `vars`. Returns (loss, batch accuracy);
+/// a non-finite loss is a divergence, named by `what`.
+fn classifier_step(
+    features: &Tensor,
+    (w, b): (&Var, &Var),
+    labels: &[u32],
+    (sgd, vars, cfg, lr): (&mut Sgd, &BTreeMap<String, Var>, &TrainConfig, f64),
+    what: impl Fn() -> String,
+) -> Result<(f32, f32)> {
+    let logits = features
+        .matmul(&w.as_tensor().t()?)?
+        .broadcast_add(b.as_tensor())?;
+    let target = Tensor::from_vec(labels.to_vec(), labels.len(), features.device())?;
+    let loss = candle_nn::loss::cross_entropy(&logits, &target)?;
+    let pred: Vec<u32> = logits.argmax(1)?.to_vec1()?;
+    let correct = pred.iter().zip(labels).filter(|(p, l)| p == l).count();
+    let accuracy = correct as f32 / labels.len().max(1) as f32;
+    let value = loss.to_scalar::<f32>()?;
+    if !value.is_finite() {
+        return Err(TrainError::Diverged {
+            iteration: 0,
+            loss: value,
+            parts: what(),
+            last_good: 0,
+            dir: String::new(),
+        });
+    }
+    let grads = loss.backward()?;
+    sgd.step(vars, &grads, cfg, lr)?;
+    Ok((value, accuracy))
+}
+
 /// Pretrain the sketch encoder alone: `cfg.sketch_pretrain_steps` steps of category
 /// classification (a throw-away linear classifier on Fs, cross-entropy) over batches of
 /// `per_class` train sketches of every category. A detector trained from scratch learns the
@@ -699,26 +732,13 @@ pub fn pretrain_sketch(
         let graphs: Vec<&SketchGraph> = items.iter().map(|(g, _)| g).collect();
         let labels: Vec<u32> = items.iter().map(|(_, k)| *k).collect();
         let fs = net.sketch(&graphs, true)?;
-        let logits = fs
-            .matmul(&w.as_tensor().t()?)?
-            .broadcast_add(b.as_tensor())?;
-        let target = Tensor::from_vec(labels.clone(), labels.len(), dev)?;
-        let loss = candle_nn::loss::cross_entropy(&logits, &target)?;
-        let pred: Vec<u32> = logits.argmax(1)?.to_vec1()?;
-        let correct = pred.iter().zip(&labels).filter(|(p, l)| p == l).count();
-        let accuracy = correct as f32 / labels.len().max(1) as f32;
-        let value = loss.to_scalar::<f32>()?;
-        if !value.is_finite() {
-            return Err(TrainError::Diverged {
-                iteration: 0,
-                loss: value,
-                parts: format!("sketch pretraining step {step}"),
-                last_good: 0,
-                dir: String::new(),
-            });
-        }
-        let grads = loss.backward()?;
-        sgd.step(&vars, &grads, cfg, cfg.lr * 5.0)?;
+        let (value, accuracy) = classifier_step(
+            &fs,
+            (&w, &b),
+            &labels,
+            (&mut sgd, &vars, cfg, cfg.lr * 5.0),
+            || format!("sketch pretraining step {step}"),
+        )?;
         on_step(step + 1, value, accuracy);
         last = Some((value, accuracy));
     }
@@ -907,27 +927,14 @@ pub fn pretrain_trunk(
         let weights = mosaic_cell_weights(&crops, size, stride);
         let weights = Tensor::from_vec(weights, (batch, cells), dev)?;
         let pooled = weights.matmul(&fc.reshape((c, cells))?.t()?)?;
-        let logits = pooled
-            .matmul(&w.as_tensor().t()?)?
-            .broadcast_add(b.as_tensor())?;
         let labels: Vec<u32> = crops.iter().map(|crop| crop.category).collect();
-        let target = Tensor::from_vec(labels.clone(), batch, dev)?;
-        let loss = candle_nn::loss::cross_entropy(&logits, &target)?;
-        let pred: Vec<u32> = logits.argmax(1)?.to_vec1()?;
-        let correct = pred.iter().zip(&labels).filter(|(p, l)| p == l).count();
-        let accuracy = correct as f32 / batch as f32;
-        let value = loss.to_scalar::<f32>()?;
-        if !value.is_finite() {
-            return Err(TrainError::Diverged {
-                iteration: 0,
-                loss: value,
-                parts: format!("trunk pretraining step {step}"),
-                last_good: 0,
-                dir: String::new(),
-            });
-        }
-        let grads = loss.backward()?;
-        sgd.step(&vars, &grads, cfg, cfg.lr)?;
+        let (value, accuracy) = classifier_step(
+            &pooled,
+            (&w, &b),
+            &labels,
+            (&mut sgd, &vars, cfg, cfg.lr),
+            || format!("trunk pretraining step {step}"),
+        )?;
         on_step(step + 1, value, accuracy);
         last = Some((value, accuracy));
     }
