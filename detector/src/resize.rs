@@ -2,8 +2,9 @@
 //!
 //! The network sees objects at the scale it was trained on only when the frame is resized to the
 //! model's `input` width: a model trained at 320×240 (the default before 2026-12-19) scores R@1
-//! 0.19 on 640×480 frames run at 640×480, against 0.52 at 320×240 (`models/default/MODEL_CARD.md`). [`input_size_for`]
-//! keeps the frame's aspect ratio (the height rounded to a multiple of the trunk's stride);
+//! 0.19 on 640×480 frames run at 640×480, against 0.52 at 320×240
+//! (`models/default/MODEL_CARD.md`). [`input_size_for`] keeps the frame's aspect ratio (the
+//! height rounded to a multiple of the trunk's stride);
 //! [`resize_rgb8`] resamples with an area (box) filter, which averages every source pixel a
 //! destination pixel covers: exact block means for integer factors, no aliasing when shrinking.
 
