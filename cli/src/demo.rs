@@ -45,7 +45,8 @@ pub struct Args {
         default_value = "banana,cup,knife,apple,mouse"
     )]
     pub categories: Vec<String>,
-    /// Model directory (trained weights).
+    /// Model directory (trained weights); a relative path missing here is looked up in the parent
+    /// directories, so the demo also runs from inside the checkout.
     #[arg(long, default_value = "models/default")]
     pub model: PathBuf,
     /// Random weights with this seed instead of the trained model (tests, benchmarks).
@@ -734,10 +735,11 @@ pub fn latency_table(results: &[FrameResult]) -> Vec<(String, [f64; 4])> {
         .collect()
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(mut args: Args) -> anyhow::Result<()> {
     if let Some(name) = &args.service {
         return run_service(name, &args.service_args);
     }
+    args.model = crate::model_dir::resolve(&args.model);
     let args = args.with_resolved_size()?;
     if args.print_graph {
         print!("{}", graph_toml(&args, None, &Launch::Binaries));

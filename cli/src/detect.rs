@@ -2,8 +2,9 @@
 //! rotated grasp rectangles drawn on it.
 //!
 //! Weights: `--weights DIR` (a model directory: `model.toml` + `model.safetensors`); without it
-//! `models/default/` when it exists (the shipped model); otherwise `--random-weights` must be given,
-//! which runs the paper's architecture on seeded random weights (grasps are then meaningless).
+//! `models/default/` of the working directory or a parent (the shipped model); otherwise
+//! `--random-weights` must be given, which runs the paper's architecture on seeded random weights
+//! (grasps are then meaningless).
 
 use anyhow::{bail, Context, Result};
 use sketchgrasp_detector::resize::to_frame;
@@ -12,9 +13,6 @@ use sketchgrasp_model::config::ModelConfig;
 use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_sketch::{load_one, Format, Selector};
 use std::path::{Path, PathBuf};
-
-/// Where the training side ships the default model, relative to the working directory.
-const DEFAULT_MODEL_DIR: &str = "models/default";
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -28,7 +26,7 @@ pub struct Args {
     /// Which sketch of the file (0-based, counting the sketches that loaded).
     #[arg(long, default_value_t = 0)]
     index: usize,
-    /// Model directory (model.toml + model.safetensors); default: models/default/ when present.
+    /// Model directory (model.toml + model.safetensors); default: models/default/ here or in a parent directory.
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Use the paper's architecture with seeded random weights instead of a trained model.
@@ -63,11 +61,17 @@ fn load_network(args: &Args) -> Result<Network> {
             return Network::random(&ModelConfig::paper(), args.seed)
                 .context("building the random network");
         }
-        (None, false) if Path::new(DEFAULT_MODEL_DIR).is_dir() => PathBuf::from(DEFAULT_MODEL_DIR),
-        (None, false) => bail!(
-            "no model: {DEFAULT_MODEL_DIR}/ does not exist here; pass --weights DIR (model.toml + \
-             model.safetensors) or --random-weights"
-        ),
+        (None, false) => {
+            let dir = crate::model_dir::resolve(Path::new(crate::model_dir::DEFAULT));
+            if !dir.is_dir() {
+                bail!(
+                    "no model: {}/ exists neither here nor above; pass --weights DIR \
+                     (model.toml + model.safetensors) or --random-weights",
+                    crate::model_dir::DEFAULT
+                );
+            }
+            dir
+        }
     };
     Network::load(&dir).with_context(|| format!("loading the model in {}", dir.display()))
 }

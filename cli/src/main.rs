@@ -3,12 +3,14 @@
 //! Each subcommand lives in its own module with an `Args` type and a `run` function; `main` only
 //! parses and dispatches, and maps errors to a non-zero exit code.
 
+mod average;
 mod bench;
 mod demo;
 mod detect;
 mod eval;
 mod info;
 mod launch;
+mod model_dir;
 mod record;
 mod replay;
 mod sketch;
@@ -41,6 +43,8 @@ enum Command {
     Eval(eval::Args),
     /// Train the network with candle.
     Train(train::Args),
+    /// Average checkpoints' weights into one model directory.
+    Average(average::Args),
     /// Spawn and supervise a process graph from a launch file.
     Launch(launch::Args),
     /// Record services into an MCAP file.
@@ -63,6 +67,7 @@ fn main() -> std::process::ExitCode {
         Command::World(cmd) => world::run(cmd),
         Command::Eval(args) => eval::run(args),
         Command::Train(args) => train::run(args),
+        Command::Average(args) => average::run(args),
         Command::Launch(args) => launch::run(args),
         Command::Record(args) => record::run(args),
         Command::Replay(args) => replay::run(args),

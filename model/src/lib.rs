@@ -40,4 +40,4 @@ pub use tensor::{
     TensorViewMut, IMAGENET_MEAN, IMAGENET_STD,
 };
 pub use trunk::Trunk;
-pub use weights::{save_named, save_safetensors, NamedTensor, Weights, WeightsError};
+pub use weights::{average, save_named, save_safetensors, NamedTensor, Weights, WeightsError};

@@ -4,6 +4,7 @@
 //! model is built, [`Weights::finish`] fails naming every tensor nobody took, so a renamed layer or a
 //! file for another architecture never loads silently. Every failure names the tensor. BN's
 //! `*.num_batches_tracked` counters (int64 in torchvision state dicts) are skipped on load.
+//! [`average`] averages files of one architecture (checkpoint averaging).
 
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, BTreeSet};
@@ -199,6 +200,56 @@ impl Weights {
             })
         }
     }
+}
+
+/// The element-wise mean of several weight files of one architecture (checkpoint averaging),
+/// accumulated in f64. Every store must hold the same tensor names with the same shapes; the
+/// first difference is an error naming the tensor and the file.
+pub fn average(stores: &[Weights]) -> Result<Vec<NamedTensor>, WeightsError> {
+    let Some(first) = stores.first() else {
+        return Err(WeightsError::Invalid {
+            name: "(none)".into(),
+            reason: "nothing to average: no weight files given".into(),
+        });
+    };
+    for other in &stores[1..] {
+        let missing = |from: &Weights, name: &str| WeightsError::Missing {
+            source_name: from.source_name.clone(),
+            name: name.to_string(),
+        };
+        if let Some(name) = first.names().find(|n| !other.contains(n)) {
+            return Err(missing(other, name));
+        }
+        if let Some(name) = other.names().find(|n| !first.contains(n)) {
+            return Err(missing(first, name));
+        }
+        for (name, (shape, _)) in &first.tensors {
+            let got = &other.tensors[name].0;
+            if got != shape {
+                return Err(WeightsError::Shape {
+                    source_name: other.source_name.clone(),
+                    name: name.clone(),
+                    expected: shape.clone(),
+                    got: got.clone(),
+                });
+            }
+        }
+    }
+    let n = stores.len() as f64;
+    Ok(first
+        .tensors
+        .iter()
+        .map(|(name, (shape, _))| {
+            let mut sum = vec![0f64; shape.iter().product()];
+            for store in stores {
+                for (acc, &v) in sum.iter_mut().zip(&store.tensors[name].1) {
+                    *acc += v as f64;
+                }
+            }
+            let data = sum.into_iter().map(|v| (v / n) as f32).collect();
+            NamedTensor::new(name.clone(), shape.clone(), data)
+        })
+        .collect())
 }
 
 /// Writes f32 tensors `(name, shape, data)` to a safetensors file.

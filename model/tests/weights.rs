@@ -1,6 +1,6 @@
 //! The safetensors loader on files the tests write: good files in f32/f16/bf16 and each bad case.
 
-use sketchgrasp_model::{save_safetensors, Weights, WeightsError};
+use sketchgrasp_model::{average, save_safetensors, NamedTensor, Weights, WeightsError};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -163,4 +163,86 @@ fn writer_rejects_inconsistent_shapes() {
     let dir = tempfile::tempdir().unwrap();
     let e = save_safetensors(&dir.path().join("w"), &[("t", &[2, 2], &[0.0; 3])]).unwrap_err();
     assert!(e.to_string().contains("`t`"), "{e}");
+}
+
+/// An in-memory store from `(name, shape, data)`.
+fn store(source: &str, tensors: &[(&str, &[usize], &[f32])]) -> Weights {
+    let named = tensors
+        .iter()
+        .map(|(n, s, d)| NamedTensor::new(*n, s.to_vec(), d.to_vec()));
+    Weights::from_tensors(source, named).unwrap()
+}
+
+#[test]
+fn average_is_the_element_wise_mean_and_names_what_differs() {
+    let data: Vec<Vec<f32>> = (0..3)
+        .map(|k| {
+            (0..6)
+                .map(|i| (i * 7 + k * 13) as f32 * 0.37 - 5.0)
+                .collect()
+        })
+        .collect();
+    let stores: Vec<Weights> = (0..3)
+        .map(|k| {
+            store(
+                &format!("w{k}"),
+                &[
+                    ("conv.weight", &[2, 3], &data[k]),
+                    ("bn.bias", &[1], &[k as f32]),
+                ],
+            )
+        })
+        .collect();
+    let mean = average(&stores).unwrap();
+    let by_name = |n: &str| mean.iter().find(|t| t.name == n).unwrap().clone();
+    let conv = by_name("conv.weight");
+    assert_eq!(conv.shape, vec![2, 3]);
+    for i in 0..6 {
+        let naive = (data[0][i] + data[1][i] + data[2][i]) / 3.0;
+        assert!(
+            (conv.data[i] - naive).abs() <= 1e-6 * naive.abs().max(1.0),
+            "{i}"
+        );
+    }
+    assert_eq!(by_name("bn.bias").data, vec![1.0]);
+    assert_eq!(mean.len(), 2);
+    // One file is its own average.
+    assert_eq!(
+        average(&stores[..1])
+            .unwrap()
+            .iter()
+            .find(|t| t.name == "conv.weight")
+            .unwrap()
+            .data,
+        data[0]
+    );
+
+    let other_shape = store(
+        "odd",
+        &[
+            ("conv.weight", &[3, 2], &data[0]),
+            ("bn.bias", &[1], &[0.0]),
+        ],
+    );
+    let e = average(&[stores[0].clone(), other_shape]).unwrap_err();
+    assert!(
+        matches!(e, WeightsError::Shape { ref name, .. } if name == "conv.weight"),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("odd"), "{e}");
+    let fewer = store("fewer", &[("conv.weight", &[2, 3], &data[0])]);
+    let e = average(&[stores[0].clone(), fewer.clone()]).unwrap_err();
+    assert!(
+        e.to_string().contains("`bn.bias`") && e.to_string().contains("fewer"),
+        "{e}"
+    );
+    let e = average(&[fewer, stores[0].clone()]).unwrap_err();
+    assert!(
+        e.to_string().contains("`bn.bias`") && e.to_string().contains("fewer"),
+        "{e}"
+    );
+    assert!(average(&[])
+        .unwrap_err()
+        .to_string()
+        .contains("nothing to average"));
 }

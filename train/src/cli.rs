@@ -12,7 +12,8 @@
 //! `--out` receives `model.toml` + `model.safetensors` (the
 //! runtime's pair), `checkpoint.safetensors` + `checkpoint.json` (resume state, every
 //! `--checkpoint-every` iterations), `train_log.jsonl` (one line per iteration), `train.json` (the
-//! hyper-parameters) and `eval.json` (testA / testB at the end).
+//! hyper-parameters) and `eval.json` (testA / testB at the end); with `--keep-checkpoints` also
+//! each checkpoint's model in `iter-NNNNNN/` (for `sketchgrasp average`).
 
 use crate::data::DataSource;
 use crate::dataset_data::DatasetSource;
@@ -104,6 +105,10 @@ pub struct Args {
     /// settings such as `trunk.output_stride` or the decode). Skips the pretraining stages.
     #[arg(long)]
     init_from: Option<PathBuf>,
+    /// Also keep each checkpoint's model in `OUT/iter-NNNNNN/` (7 MB each for the default
+    /// model), to pick one on a validation set or average several with `sketchgrasp average`.
+    #[arg(long)]
+    keep_checkpoints: bool,
 }
 
 enum Data {
@@ -185,6 +190,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         trunk_pretrain_steps: args.pretrain_trunk,
         roi_other_negatives: args.other_negatives,
         aux_seg_weight: args.aux_seg,
+        keep_checkpoints: args.keep_checkpoints,
         ..TrainConfig::default()
     };
     let net = Network::new(&config, args.seed)?;
@@ -248,52 +254,61 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eprintln!("initialised from {}", dir.display());
     } else if fresh && cfg.sketch_pretrain_steps > 0 {
         let per_class = cfg.sketch_bn_batch.div_ceil(8).max(4);
-        let pbar = ProgressBar::new(cfg.sketch_pretrain_steps);
-        let last =
-            trainer::pretrain_sketch(&net, &*source, &cfg, per_class, &mut |step, loss, acc| {
-                pbar.set_position(step);
-                pbar.set_message(format!(
-                    "sketch pretraining: loss {loss:.3} accuracy {acc:.2}"
-                ));
-                if pbar.is_hidden() && step.is_multiple_of(50) {
-                    eprintln!("sketch pretraining step {step} loss {loss:.3} accuracy {acc:.2}");
-                }
-            })?;
-        pbar.finish();
-        match last {
-            Some((loss, acc)) => eprintln!(
-                "sketch encoder pretrained: {} steps, last loss {loss:.3}, batch accuracy {acc:.2}",
-                cfg.sketch_pretrain_steps
-            ),
-            None => {
-                eprintln!("--pretrain-sketch: this data source has no labelled sketches; skipped")
-            }
-        }
+        let stage = PretrainStage {
+            name: "sketch pretraining",
+            done: "sketch encoder pretrained",
+            skipped: "--pretrain-sketch: this data source has no labelled sketches; skipped",
+            steps: cfg.sketch_pretrain_steps,
+        };
+        stage.run(|on_step| trainer::pretrain_sketch(&net, &*source, &cfg, per_class, on_step))?;
     }
     if fresh && args.init_from.is_none() && cfg.trunk_pretrain_steps > 0 {
-        let pbar = ProgressBar::new(cfg.trunk_pretrain_steps);
         let batch = args.pretrain_trunk_batch.max(1);
-        let last = trainer::pretrain_trunk(&net, source, &cfg, batch, &mut |step, loss, acc| {
+        let stage = PretrainStage {
+            name: "trunk pretraining",
+            done: "trunk pretrained",
+            skipped: "--pretrain-trunk: this data source has no object masks; skipped",
+            steps: cfg.trunk_pretrain_steps,
+        };
+        stage.run(|on_step| trainer::pretrain_trunk(&net, &mut *source, &cfg, batch, on_step))?;
+    }
+    trainer::train(&net, source, &cfg, &args.out, args.resume, &mut on_step)?;
+    bar.finish();
+    evaluate(&net, &data, &args)
+}
+
+/// One pretraining stage's progress: a bar on a terminal, a plain line every 50 steps otherwise,
+/// and a closing line with the last batch's loss and accuracy.
+struct PretrainStage {
+    name: &'static str,
+    done: &'static str,
+    skipped: &'static str,
+    steps: u64,
+}
+
+impl PretrainStage {
+    fn run(
+        &self,
+        stage: impl FnOnce(&mut dyn FnMut(u64, f32, f32)) -> crate::error::Result<Option<(f32, f32)>>,
+    ) -> anyhow::Result<()> {
+        let pbar = ProgressBar::new(self.steps);
+        let last = stage(&mut |step, loss, acc| {
             pbar.set_position(step);
-            pbar.set_message(format!(
-                "trunk pretraining: loss {loss:.3} accuracy {acc:.2}"
-            ));
+            pbar.set_message(format!("{}: loss {loss:.3} accuracy {acc:.2}", self.name));
             if pbar.is_hidden() && step.is_multiple_of(50) {
-                eprintln!("trunk pretraining step {step} loss {loss:.3} accuracy {acc:.2}");
+                eprintln!("{} step {step} loss {loss:.3} accuracy {acc:.2}", self.name);
             }
         })?;
         pbar.finish();
         match last {
             Some((loss, acc)) => eprintln!(
-                "trunk pretrained: {} steps, last loss {loss:.3}, batch accuracy {acc:.2}",
-                cfg.trunk_pretrain_steps
+                "{}: {} steps, last loss {loss:.3}, batch accuracy {acc:.2}",
+                self.done, self.steps
             ),
-            None => eprintln!("--pretrain-trunk: this data source has no object masks; skipped"),
+            None => eprintln!("{}", self.skipped),
         }
+        Ok(())
     }
-    trainer::train(&net, source, &cfg, &args.out, args.resume, &mut on_step)?;
-    bar.finish();
-    evaluate(&net, &data, &args)
 }
 
 fn evaluate(net: &Network, data: &Data, args: &Args) -> anyhow::Result<()> {

@@ -68,6 +68,10 @@ pub struct TrainConfig {
     /// before the detection loss; 0 is off.
     #[serde(default)]
     pub trunk_pretrain_steps: u64,
+    /// Also export each checkpoint's model into `OUT/iter-NNNNNN/` ([`kept_checkpoint_dir`]), for
+    /// selection on a validation set or `sketchgrasp average`.
+    #[serde(default)]
+    pub keep_checkpoints: bool,
 }
 
 impl Default for TrainConfig {
@@ -99,6 +103,7 @@ impl Default for TrainConfig {
             roi_other_negatives: false,
             aux_seg_weight: 0.0,
             trunk_pretrain_steps: 0,
+            keep_checkpoints: false,
         }
     }
 }
@@ -507,6 +512,11 @@ struct CheckpointState {
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 pub const STATE_FILE: &str = "checkpoint.json";
 pub const LOG_FILE: &str = "train_log.jsonl";
+
+/// Where `keep_checkpoints` puts the model of the checkpoint at `iteration`.
+pub fn kept_checkpoint_dir(out: &Path, iteration: u64) -> PathBuf {
+    out.join(format!("iter-{iteration:06}"))
+}
 
 /// Write `model.toml` + `model.safetensors` (the runtime's files) into `dir`.
 pub fn export_model(net: &Network, dir: &Path) -> Result<()> {
@@ -1030,6 +1040,9 @@ pub fn train(
                 return Err(diverged(f32::NAN));
             }
             save_checkpoint(net, aux.as_ref(), &sgd, cfg, out, done)?;
+            if cfg.keep_checkpoints {
+                export_model(net, &kept_checkpoint_dir(out, done))?;
+            }
             last_good = done;
         }
         last = Some(report);

@@ -79,6 +79,37 @@ fn loss_falls_on_the_toy_world() {
 }
 
 #[test]
+fn kept_checkpoints_hold_the_model_of_their_iteration() {
+    let dir = tempfile::tempdir().unwrap();
+    let net = Network::new(&tiny_config(), 2).unwrap();
+    let cfg = TrainConfig {
+        keep_checkpoints: true,
+        ..tiny_train(20)
+    };
+    trainer::train(&net, &mut toy(), &cfg, dir.path(), false, &mut |_| {}).unwrap();
+    let load = |d: &std::path::Path| {
+        sketchgrasp_model::Weights::load(&d.join("model.safetensors")).unwrap()
+    };
+    let tensor = |w: &sketchgrasp_model::Weights, name: &str| {
+        let mut w = w.clone();
+        let shape = w.shape(name).unwrap().to_vec();
+        w.take(name, &shape).unwrap()
+    };
+    let at_10 = load(&trainer::kept_checkpoint_dir(dir.path(), 10));
+    let at_20 = load(&trainer::kept_checkpoint_dir(dir.path(), 20));
+    let last = load(dir.path());
+    assert_eq!(at_20.names().count(), last.names().count());
+    for name in last.names() {
+        assert_eq!(tensor(&at_20, name), tensor(&last, name), "{name}");
+    }
+    assert_ne!(
+        tensor(&at_10, "conv1.weight"),
+        tensor(&last, "conv1.weight")
+    );
+    trainer::load_model(&trainer::kept_checkpoint_dir(dir.path(), 10)).unwrap();
+}
+
+#[test]
 fn resume_continues_exactly() {
     let straight = tempfile::tempdir().unwrap();
     let split = tempfile::tempdir().unwrap();

@@ -25,7 +25,8 @@ pub struct Args {
     /// Random weights with this seed instead of the trained model.
     #[arg(long, value_name = "SEED")]
     random_weights: Option<u64>,
-    /// Model directory (trained weights).
+    /// Model directory (trained weights); a relative path missing here is looked up in the parent
+    /// directories.
     #[arg(long, default_value = "models/default")]
     model: PathBuf,
     /// Give up when no outcome arrives for this long.
@@ -46,7 +47,7 @@ pub fn run(args: Args) -> Result<()> {
         categories: ["banana", "cup", "knife", "apple", "mouse"]
             .map(String::from)
             .to_vec(),
-        model: args.model.clone(),
+        model: crate::model_dir::resolve(&args.model),
         random_weights: args.random_weights,
         model_config: None,
         seed: 1,
