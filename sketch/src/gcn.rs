@@ -82,6 +82,8 @@ pub struct Scratch {
     neighbours: Option<crate::preprocess::Neighbours>,
     z: Vec<f32>,
     ab: Vec<f32>,
+    /// One node's max over its neighbours, H values.
+    max: Vec<f32>,
     proj: Vec<f32>,
 }
 
@@ -326,17 +328,34 @@ impl GraphSketchEncoder {
             }
             let ab = &scratch.ab;
             let z = &mut scratch.z;
+            let m = &mut scratch.max;
+            m.resize(h, 0.0);
             for i in 0..n {
-                let a = &ab[i * 2 * h..i * 2 * h + h];
-                let row = i * width + l * h;
-                for c in 0..h {
-                    // N(i) includes i itself, so the max is never empty.
-                    let mut m = f32::NEG_INFINITY;
-                    for &j in nb.of(i) {
-                        m = m.max(ab[j as usize * 2 * h + h + c]);
+                // Max over N(i) of the neighbour half, a whole row at a time so the loop over
+                // channels is contiguous; N(i) includes i itself, so the max is never empty.
+                m.fill(f32::NEG_INFINITY);
+                for &j in nb.of(i) {
+                    let b = &ab[j as usize * 2 * h + h..(j as usize + 1) * 2 * h];
+                    for (mc, &bc) in m.iter_mut().zip(b) {
+                        *mc = mc.max(bc);
                     }
-                    let e = (a[c] + bias[c] + m).max(0.0);
-                    z[row + c] = if l == 0 { e } else { z[row - h + c] + e };
+                }
+                let a = &ab[i * 2 * h..i * 2 * h + h];
+                let (before, cur) = z[i * width..i * width + (l + 1) * h].split_at_mut(l * h);
+                let edge = a
+                    .iter()
+                    .zip(bias)
+                    .zip(m.iter())
+                    .map(|((a, b), m)| (a + b + m).max(0.0));
+                if l == 0 {
+                    cur.iter_mut().zip(edge).for_each(|(zc, e)| *zc = e);
+                } else {
+                    // Residual: x_l = x_{l-1} + EdgeConv(x_{l-1}).
+                    let prev = &before[(l - 1) * h..];
+                    cur.iter_mut()
+                        .zip(prev)
+                        .zip(edge)
+                        .for_each(|((zc, p), e)| *zc = p + e);
                 }
             }
         }
