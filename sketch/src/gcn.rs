@@ -95,8 +95,9 @@ pub struct GraphSketchEncoder {
     raw: RawParams,
     /// Per layer, `[(Wa − Wb)ᵀ | Wbᵀ]`: d_in × 2H, row-major.
     fused: [Vec<f32>; 4],
-    /// `proj` with BN folded in: C × 4H, row-major (used transposed).
-    proj_folded: Vec<f32>,
+    /// `proj` with BN folded in, transposed: 4H × C, row-major. Stored this way so faer reads it
+    /// without repacking it on every call (2 MB at the paper's size).
+    proj_folded_t: Vec<f32>,
     proj_bias_folded: Vec<f32>,
     par: Par,
 }
@@ -236,12 +237,12 @@ impl GraphSketchEncoder {
             m
         });
         let k = 4 * h;
-        let mut proj_folded = raw.proj_w.clone();
+        let mut proj_folded_t = vec![0.0; k * channels];
         let mut proj_bias_folded = vec![0.0; channels];
         for c in 0..channels {
             let s = raw.bn_weight[c] / (raw.bn_var[c] + BN_EPS).sqrt();
-            for v in &mut proj_folded[c * k..(c + 1) * k] {
-                *v *= s;
+            for (i, &w) in raw.proj_w[c * k..(c + 1) * k].iter().enumerate() {
+                proj_folded_t[i * channels + c] = w * s;
             }
             proj_bias_folded[c] = (raw.proj_b[c] - raw.bn_mean[c]) * s + raw.bn_bias[c];
         }
@@ -250,7 +251,7 @@ impl GraphSketchEncoder {
             channels,
             raw,
             fused,
-            proj_folded,
+            proj_folded_t,
             proj_bias_folded,
             par: Par::Seq,
         }
@@ -326,58 +327,23 @@ impl GraphSketchEncoder {
                 let ab = MatMut::from_row_major_slice_mut(&mut scratch.ab, n, 2 * h);
                 matmul(ab, Accum::Replace, input, m, 1.0, self.par);
             }
-            let ab = &scratch.ab;
-            let z = &mut scratch.z;
-            let m = &mut scratch.max;
-            m.resize(h, 0.0);
-            for i in 0..n {
-                // Max over N(i) of the neighbour half, a whole row at a time so the loop over
-                // channels is contiguous; N(i) includes i itself, so the max is never empty.
-                m.fill(f32::NEG_INFINITY);
-                for &j in nb.of(i) {
-                    let b = &ab[j as usize * 2 * h + h..(j as usize + 1) * 2 * h];
-                    for (mc, &bc) in m.iter_mut().zip(b) {
-                        *mc = mc.max(bc);
-                    }
-                }
-                let a = &ab[i * 2 * h..i * 2 * h + h];
-                let (before, cur) = z[i * width..i * width + (l + 1) * h].split_at_mut(l * h);
-                let edge = a
-                    .iter()
-                    .zip(bias)
-                    .zip(m.iter())
-                    .map(|((a, b), m)| (a + b + m).max(0.0));
-                if l == 0 {
-                    cur.iter_mut().zip(edge).for_each(|(zc, e)| *zc = e);
-                } else {
-                    // Residual: x_l = x_{l-1} + EdgeConv(x_{l-1}).
-                    let prev = &before[(l - 1) * h..];
-                    cur.iter_mut()
-                        .zip(prev)
-                        .zip(edge)
-                        .for_each(|((zc, p), e)| *zc = p + e);
-                }
-            }
+            let tail = EdgeTail {
+                layer: l,
+                hidden: h,
+                bias,
+                neighbours: nb,
+            };
+            tail.run(&scratch.ab, &mut scratch.z, &mut scratch.max);
         }
         // Projection (BN folded), max over nodes, then bias and ReLU.
         scratch.proj.resize(n * self.channels, 0.0);
         {
             let zm = MatRef::from_row_major_slice(&scratch.z, n, width);
-            let wt =
-                MatRef::from_row_major_slice(&self.proj_folded, self.channels, width).transpose();
+            let wt = MatRef::from_row_major_slice(&self.proj_folded_t, width, self.channels);
             let p = MatMut::from_row_major_slice_mut(&mut scratch.proj, n, self.channels);
             matmul(p, Accum::Replace, zm, wt, 1.0, self.par);
         }
-        let c_n = self.channels;
-        out.copy_from_slice(&scratch.proj[..c_n]);
-        for row in scratch.proj.chunks_exact(c_n).skip(1) {
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o = o.max(v);
-            }
-        }
-        for (o, b) in out.iter_mut().zip(&self.proj_bias_folded) {
-            *o = (*o + b).max(0.0);
-        }
+        vectorised!(max_over_rows(&scratch.proj, &self.proj_bias_folded, out));
         Ok(())
     }
 
@@ -442,6 +408,105 @@ impl GraphSketchEncoder {
             }
         }
         Ok(fs)
+    }
+}
+
+/// Calls a function compiled for the widest vector unit this CPU has (AVX-512, else AVX2, else
+/// the build's baseline), found at run time: the element-wise loops after the GEMMs then run 16
+/// lanes at a time instead of the baseline's 4. The arithmetic is the same in every variant.
+macro_rules! vectorised {
+    ($f:ident($($arg:expr),* $(,)?)) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f")]
+            unsafe fn wide(f: impl FnOnce()) {
+                f()
+            }
+            #[target_feature(enable = "avx2")]
+            unsafe fn medium(f: impl FnOnce()) {
+                f()
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (checked just above).
+                unsafe { wide(#[inline(always)] || $f($($arg),*)) }
+            } else if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                unsafe { medium(#[inline(always)] || $f($($arg),*)) }
+            } else {
+                $f($($arg),*)
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            $f($($arg),*)
+        }
+    }};
+}
+use vectorised;
+
+/// One EdgeConv layer's work after its GEMM: from `ab` (N × 2H: the node half A, the neighbour
+/// half B) it writes x_l into its column block of `z` (N × 4H).
+struct EdgeTail<'a> {
+    layer: usize,
+    hidden: usize,
+    bias: &'a [f32],
+    neighbours: &'a crate::preprocess::Neighbours,
+}
+
+impl EdgeTail<'_> {
+    fn run(&self, ab: &[f32], z: &mut [f32], max: &mut Vec<f32>) {
+        max.resize(self.hidden, 0.0);
+        vectorised!(edge_tail(self, ab, z, max));
+    }
+}
+
+#[inline(always)]
+fn edge_tail(t: &EdgeTail, ab: &[f32], z: &mut [f32], m: &mut [f32]) {
+    let (l, h) = (t.layer, t.hidden);
+    let width = 4 * h;
+    let n = ab.len() / (2 * h);
+    for i in 0..n {
+        // Max over N(i) of the neighbour half, a whole row at a time so the loop over
+        // channels is contiguous; N(i) includes i itself, so the max is never empty.
+        m.fill(f32::NEG_INFINITY);
+        for &j in t.neighbours.of(i) {
+            let b = &ab[j as usize * 2 * h + h..(j as usize + 1) * 2 * h];
+            for (mc, &bc) in m.iter_mut().zip(b) {
+                *mc = mc.max(bc);
+            }
+        }
+        let a = &ab[i * 2 * h..i * 2 * h + h];
+        let (before, cur) = z[i * width..i * width + (l + 1) * h].split_at_mut(l * h);
+        let edge = a
+            .iter()
+            .zip(t.bias)
+            .zip(m.iter())
+            .map(|((a, b), m)| (a + b + m).max(0.0));
+        if l == 0 {
+            cur.iter_mut().zip(edge).for_each(|(zc, e)| *zc = e);
+        } else {
+            // Residual: x_l = x_{l-1} + EdgeConv(x_{l-1}).
+            let prev = &before[(l - 1) * h..];
+            cur.iter_mut()
+                .zip(prev)
+                .zip(edge)
+                .for_each(|((zc, p), e)| *zc = p + e);
+        }
+    }
+}
+
+/// `out = ReLU(max over the rows of proj + bias)`, proj N × C row-major.
+#[inline(always)]
+fn max_over_rows(proj: &[f32], bias: &[f32], out: &mut [f32]) {
+    let c = out.len();
+    out.copy_from_slice(&proj[..c]);
+    for row in proj.chunks_exact(c).skip(1) {
+        for (o, &v) in out.iter_mut().zip(row) {
+            *o = o.max(v);
+        }
+    }
+    for (o, b) in out.iter_mut().zip(bias) {
+        *o = (*o + b).max(0.0);
     }
 }
 

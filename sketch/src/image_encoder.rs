@@ -54,7 +54,7 @@ fn check_config(config: &SketchEncoderConfig) -> Result<&TrunkConfig, WeightsErr
             "the image sketch encoder needs sketch.raster_trunk in the config".into(),
         )
     })?;
-    if config.raster_size < 32 || config.raster_size % 16 != 0 {
+    if config.raster_size < 32 || !config.raster_size.is_multiple_of(16) {
         return Err(invalid(
             "sketch_cnn",
             format!(

@@ -40,61 +40,97 @@ fn bench_sketch() -> Sketch {
     Sketch::new(strokes)
 }
 
-/// This core's f32 FMA throughput in GFLOP/s: ten independent 8-lane FMA chains in registers (no
-/// memory traffic), the ceiling any GEMM on one core can reach. `None` without AVX2 + FMA.
-fn fma_peak_gflops() -> Option<f64> {
+/// This core's f32 FMA throughput in GFLOP/s and the vector width it was measured at: ten
+/// independent FMA chains in registers (no memory traffic), 16 lanes wide with AVX-512 and 8 with
+/// AVX2 + FMA, the ceiling any GEMM on one core can reach. `None` without AVX2 + FMA.
+fn fma_peak_gflops() -> Option<(f64, &'static str)> {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        let time = |kernel: &dyn Fn(usize) -> f32, lanes: usize| {
             const ROUNDS: usize = 200_000;
             let mut runs: Vec<f64> = (0..7)
                 .map(|_| {
                     let t = Instant::now();
-                    // SAFETY: the CPU features the function needs were detected just above.
-                    std::hint::black_box(unsafe { fma_chains(ROUNDS) });
+                    std::hint::black_box(kernel(ROUNDS));
                     t.elapsed().as_secs_f64()
                 })
                 .collect();
             runs.sort_by(f64::total_cmp);
-            // 10 chains × 8 lanes × 2 FLOP per FMA.
-            return Some((ROUNDS * 10 * 16) as f64 / runs[0] / 1e9);
+            // 10 chains × lanes × 2 FLOP per FMA.
+            (ROUNDS * 10 * lanes * 2) as f64 / runs[0] / 1e9
+        };
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            let kernel = |rounds| unsafe { fma_chains_avx512(rounds) };
+            return Some((time(&kernel, 16), "AVX-512"));
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            let kernel = |rounds| unsafe { fma_chains_avx2(rounds) };
+            return Some((time(&kernel, 8), "AVX2"));
         }
     }
     None
 }
 
+/// Ten FMA chains of one vector type; the accumulators are named (not an array) so they stay in
+/// registers, and the inputs are opaque so the compiler cannot fold the chains.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn fma_chains(rounds: usize) -> f32 {
-    use std::arch::x86_64::*;
-    // Opaque inputs, so the compiler cannot fold the chains; ten named accumulators (not an
-    // array) so they stay in registers.
-    let a = _mm256_set1_ps(std::hint::black_box(0.999_9));
-    let b = _mm256_set1_ps(std::hint::black_box(1e-4));
-    let x = _mm256_set1_ps(std::hint::black_box(1.0));
-    let (mut c0, mut c1, mut c2, mut c3, mut c4) = (x, x, x, x, x);
-    let (mut c5, mut c6, mut c7, mut c8, mut c9) = (x, x, x, x, x);
-    for _ in 0..std::hint::black_box(rounds) {
-        c0 = _mm256_fmadd_ps(c0, a, b);
-        c1 = _mm256_fmadd_ps(c1, a, b);
-        c2 = _mm256_fmadd_ps(c2, a, b);
-        c3 = _mm256_fmadd_ps(c3, a, b);
-        c4 = _mm256_fmadd_ps(c4, a, b);
-        c5 = _mm256_fmadd_ps(c5, a, b);
-        c6 = _mm256_fmadd_ps(c6, a, b);
-        c7 = _mm256_fmadd_ps(c7, a, b);
-        c8 = _mm256_fmadd_ps(c8, a, b);
-        c9 = _mm256_fmadd_ps(c9, a, b);
-    }
-    let sum = [c1, c2, c3, c4, c5, c6, c7, c8, c9]
-        .into_iter()
-        .fold(c0, |s, c| _mm256_add_ps(s, c));
-    let mut lanes = [0f32; 8];
-    // SAFETY: `lanes` holds 8 f32, what an unaligned 256-bit store writes.
-    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sum) };
-    lanes.iter().sum()
+macro_rules! fma_chains {
+    ($name:ident, $features:literal, $vec:ty, $set1:ident, $fmadd:ident, $add:ident, $store:ident, $lanes:literal) => {
+        #[target_feature(enable = $features)]
+        unsafe fn $name(rounds: usize) -> f32 {
+            use std::arch::x86_64::*;
+            let a: $vec = $set1(std::hint::black_box(0.999_9));
+            let b: $vec = $set1(std::hint::black_box(1e-4));
+            let x: $vec = $set1(std::hint::black_box(1.0));
+            let (mut c0, mut c1, mut c2, mut c3, mut c4) = (x, x, x, x, x);
+            let (mut c5, mut c6, mut c7, mut c8, mut c9) = (x, x, x, x, x);
+            for _ in 0..std::hint::black_box(rounds) {
+                c0 = $fmadd(c0, a, b);
+                c1 = $fmadd(c1, a, b);
+                c2 = $fmadd(c2, a, b);
+                c3 = $fmadd(c3, a, b);
+                c4 = $fmadd(c4, a, b);
+                c5 = $fmadd(c5, a, b);
+                c6 = $fmadd(c6, a, b);
+                c7 = $fmadd(c7, a, b);
+                c8 = $fmadd(c8, a, b);
+                c9 = $fmadd(c9, a, b);
+            }
+            let sum = [c1, c2, c3, c4, c5, c6, c7, c8, c9]
+                .into_iter()
+                .fold(c0, |s, c| $add(s, c));
+            let mut lanes = [0f32; $lanes];
+            // SAFETY: `lanes` holds one vector's f32s, what an unaligned store writes.
+            unsafe { $store(lanes.as_mut_ptr(), sum) };
+            lanes.iter().sum()
+        }
+    };
 }
+#[cfg(target_arch = "x86_64")]
+fma_chains!(
+    fma_chains_avx2,
+    "avx2,fma",
+    __m256,
+    _mm256_set1_ps,
+    _mm256_fmadd_ps,
+    _mm256_add_ps,
+    _mm256_storeu_ps,
+    8
+);
+#[cfg(target_arch = "x86_64")]
+fma_chains!(
+    fma_chains_avx512,
+    "avx512f",
+    __m512,
+    _mm512_set1_ps,
+    _mm512_fmadd_ps,
+    _mm512_add_ps,
+    _mm512_storeu_ps,
+    16
+);
 
 fn median_ms(mut samples: Vec<f64>) -> f64 {
     samples.sort_by(f64::total_cmp);
@@ -172,8 +208,8 @@ pub fn run(args: Args) -> Result<()> {
     // The roofline: the projection N × 4H × C is most of the work and cannot be skipped.
     let proj_flop = 2.0 * (n * 4 * h * channels) as f64;
     match fma_peak_gflops() {
-        Some(peak) => println!(
-            "this core's f32 FMA peak {peak:.1} GFLOP/s (measured, registers only): fast path at \
+        Some((peak, width)) => println!(
+            "this core's f32 FMA peak {peak:.1} GFLOP/s ({width}, measured, registers only): fast path at \
              {:.0}% of it; the {:.0} MFLOP projection alone needs ≥ {:.2} ms at peak",
             100.0 * 2.0 * macs as f64 / (fm * 1e-3) / 1e9 / peak,
             proj_flop / 1e6,
