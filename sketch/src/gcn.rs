@@ -95,9 +95,8 @@ pub struct GraphSketchEncoder {
     raw: RawParams,
     /// Per layer, `[(Wa − Wb)ᵀ | Wbᵀ]`: d_in × 2H, row-major.
     fused: [Vec<f32>; 4],
-    /// `proj` with BN folded in, transposed: 4H × C, row-major. Stored this way so faer reads it
-    /// without repacking it on every call (2 MB at the paper's size).
-    proj_folded_t: Vec<f32>,
+    /// `proj` with BN folded in: C × 4H, row-major (used transposed).
+    proj_folded: Vec<f32>,
     proj_bias_folded: Vec<f32>,
     par: Par,
 }
@@ -237,12 +236,12 @@ impl GraphSketchEncoder {
             m
         });
         let k = 4 * h;
-        let mut proj_folded_t = vec![0.0; k * channels];
+        let mut proj_folded = raw.proj_w.clone();
         let mut proj_bias_folded = vec![0.0; channels];
         for c in 0..channels {
             let s = raw.bn_weight[c] / (raw.bn_var[c] + BN_EPS).sqrt();
-            for (i, &w) in raw.proj_w[c * k..(c + 1) * k].iter().enumerate() {
-                proj_folded_t[i * channels + c] = w * s;
+            for v in &mut proj_folded[c * k..(c + 1) * k] {
+                *v *= s;
             }
             proj_bias_folded[c] = (raw.proj_b[c] - raw.bn_mean[c]) * s + raw.bn_bias[c];
         }
@@ -251,7 +250,7 @@ impl GraphSketchEncoder {
             channels,
             raw,
             fused,
-            proj_folded_t,
+            proj_folded,
             proj_bias_folded,
             par: Par::Seq,
         }
@@ -327,19 +326,16 @@ impl GraphSketchEncoder {
                 let ab = MatMut::from_row_major_slice_mut(&mut scratch.ab, n, 2 * h);
                 matmul(ab, Accum::Replace, input, m, 1.0, self.par);
             }
-            let tail = EdgeTail {
-                layer: l,
-                hidden: h,
-                bias,
-                neighbours: nb,
-            };
-            tail.run(&scratch.ab, &mut scratch.z, &mut scratch.max);
+            scratch.max.resize(h, 0.0);
+            let (ab, z, max) = (&scratch.ab, &mut scratch.z, &mut scratch.max);
+            vectorised!(edge_tail(l, h, bias, nb, ab, z, max));
         }
         // Projection (BN folded), max over nodes, then bias and ReLU.
         scratch.proj.resize(n * self.channels, 0.0);
         {
             let zm = MatRef::from_row_major_slice(&scratch.z, n, width);
-            let wt = MatRef::from_row_major_slice(&self.proj_folded_t, width, self.channels);
+            let wt =
+                MatRef::from_row_major_slice(&self.proj_folded, self.channels, width).transpose();
             let p = MatMut::from_row_major_slice_mut(&mut scratch.proj, n, self.channels);
             matmul(p, Accum::Replace, zm, wt, 1.0, self.par);
         }
@@ -445,31 +441,24 @@ macro_rules! vectorised {
 use vectorised;
 
 /// One EdgeConv layer's work after its GEMM: from `ab` (N × 2H: the node half A, the neighbour
-/// half B) it writes x_l into its column block of `z` (N × 4H).
-struct EdgeTail<'a> {
-    layer: usize,
-    hidden: usize,
-    bias: &'a [f32],
-    neighbours: &'a crate::preprocess::Neighbours,
-}
-
-impl EdgeTail<'_> {
-    fn run(&self, ab: &[f32], z: &mut [f32], max: &mut Vec<f32>) {
-        max.resize(self.hidden, 0.0);
-        vectorised!(edge_tail(self, ab, z, max));
-    }
-}
-
+/// half B) it writes x_l into its column block of `z` (N × 4H); `m` holds H values.
 #[inline(always)]
-fn edge_tail(t: &EdgeTail, ab: &[f32], z: &mut [f32], m: &mut [f32]) {
-    let (l, h) = (t.layer, t.hidden);
+fn edge_tail(
+    l: usize,
+    h: usize,
+    bias: &[f32],
+    neighbours: &crate::preprocess::Neighbours,
+    ab: &[f32],
+    z: &mut [f32],
+    m: &mut [f32],
+) {
     let width = 4 * h;
     let n = ab.len() / (2 * h);
     for i in 0..n {
         // Max over N(i) of the neighbour half, a whole row at a time so the loop over
         // channels is contiguous; N(i) includes i itself, so the max is never empty.
         m.fill(f32::NEG_INFINITY);
-        for &j in t.neighbours.of(i) {
+        for &j in neighbours.of(i) {
             let b = &ab[j as usize * 2 * h + h..(j as usize + 1) * 2 * h];
             for (mc, &bc) in m.iter_mut().zip(b) {
                 *mc = mc.max(bc);
@@ -479,7 +468,7 @@ fn edge_tail(t: &EdgeTail, ab: &[f32], z: &mut [f32], m: &mut [f32]) {
         let (before, cur) = z[i * width..i * width + (l + 1) * h].split_at_mut(l * h);
         let edge = a
             .iter()
-            .zip(t.bias)
+            .zip(bias)
             .zip(m.iter())
             .map(|((a, b), m)| (a + b + m).max(0.0));
         if l == 0 {
