@@ -31,9 +31,13 @@ pub struct Args {
     /// Image set listed in ImageSets/Main/.
     #[arg(long, default_value = "test")]
     image_set: String,
-    /// Model directory (model.toml + model.safetensors).
+    /// Model directory (model.toml + model.safetensors). Repeat it for an ensemble: the models'
+    /// RPN and ROI outputs are averaged (they must share the input size, stride and anchors).
     #[arg(long, conflicts_with_all = ["predictions", "baseline"])]
-    weights: Option<PathBuf>,
+    weights: Vec<PathBuf>,
+    /// Also run every model on the mirrored frame and average the two views (test-time flip).
+    #[arg(long, requires = "weights")]
+    mirror: bool,
     /// Score predictions made elsewhere (JSON, see the module docs of sketchgrasp_world::eval).
     #[arg(long, conflicts_with = "baseline")]
     predictions: Option<PathBuf>,
@@ -82,13 +86,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else if let Some(Baseline::SketchAgnostic) = a.baseline {
         let (m, _) = set.evaluate(set.sketch_agnostic(0))?;
         ("sketch-agnostic".to_string(), m)
-    } else if let Some(dir) = &a.weights {
-        let (metrics, predictions) = evaluate_model(&set, dir, a.top_k)?;
+    } else if !a.weights.is_empty() {
+        let (metrics, predictions) = evaluate_model(&set, &a.weights, a.mirror, a.top_k)?;
         if let Some(out) = &a.save_predictions {
             std::fs::write(out, predictions_json(&predictions).to_string())
                 .with_context(|| format!("writing {}", out.display()))?;
         }
-        (format!("model {}", dir.display()), metrics)
+        let names: Vec<String> = a.weights.iter().map(|d| d.display().to_string()).collect();
+        let mirror = if a.mirror { " with its mirror" } else { "" };
+        (format!("model {}{mirror}", names.join(" + ")), metrics)
     } else {
         bail!(
             "choose a predictor: --weights DIR, --predictions FILE or --baseline sketch-agnostic"
@@ -107,17 +113,27 @@ type QueryGrasps = (String, Category, Vec<Grasp>);
 
 fn evaluate_model(
     set: &EvalSet,
-    dir: &std::path::Path,
+    dirs: &[PathBuf],
+    mirror: bool,
     top_k: usize,
 ) -> anyhow::Result<(Metrics, Vec<QueryGrasps>)> {
+    use sketchgrasp_detector::ensemble::{detect_views, mirror_rgb8, View};
     use sketchgrasp_detector::Network;
     use sketchgrasp_sketch::{Sketch, Stroke};
-    let net =
-        Network::load(dir).with_context(|| format!("loading the model in {}", dir.display()))?;
-    // Queries come image by image: encode each image once.
+    let nets = dirs
+        .iter()
+        .map(|dir| {
+            Network::load(dir).with_context(|| format!("loading the model in {}", dir.display()))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    // Queries come image by image: encode each image once per view (model, mirrored or not).
     // With the size the network saw and the image's: it runs at its input width (grasps are
     // mapped back to the image's pixels).
-    type Encoded = (sketchgrasp_model::Tensor, (usize, usize), (usize, usize));
+    type Encoded = (
+        Vec<(sketchgrasp_model::Tensor, bool)>,
+        (usize, usize),
+        (usize, usize),
+    );
     let mut cached: Option<(String, Encoded)> = None;
     // Grounding diagnostic: is the top grasp good on *some* object, whatever the sketch asked?
     let images: std::collections::HashMap<&str, &sketchgrasp_world::eval::EvalImage> =
@@ -132,19 +148,48 @@ fn evaluate_model(
                 .with_context(|| format!("reading {}", q.image_path.display()))?
                 .to_rgb8();
             let (w, h) = (img.width() as usize, img.height() as usize);
-            let (fc, seen) = net
-                .encode_frame(img.as_raw(), w, h)
-                .with_context(|| format!("encoding {}", q.image_path.display()))?;
-            cached = Some((q.image_id.to_string(), (fc, seen, (w, h))));
+            let mirrored = mirror.then(|| mirror_rgb8(img.as_raw(), w, h));
+            let mut fcs = Vec::new();
+            let mut seen = (w, h);
+            for net in &nets {
+                let frames = std::iter::once((img.as_raw().as_slice(), false))
+                    .chain(mirrored.as_deref().map(|m| (m, true)));
+                for (rgb, is_mirror) in frames {
+                    let (fc, s) = net
+                        .encode_frame(rgb, w, h)
+                        .with_context(|| format!("encoding {}", q.image_path.display()))?;
+                    seen = s;
+                    fcs.push((fc, is_mirror));
+                }
+            }
+            cached = Some((q.image_id.to_string(), (fcs, seen, (w, h))));
         }
-        let (fc, seen, frame) = &cached.as_ref().expect("set above").1;
+        let (fcs, seen, frame) = &cached.as_ref().expect("set above").1;
         let sketch = Sketch::new(q.sketch.iter().map(|s| Stroke::new(s.clone())).collect());
-        let fs = net
-            .encode_sketch(&sketch)
-            .with_context(|| format!("encoding sketch {}", q.sketch_key_id))?;
-        let folded = net.fold_query(&fs)?;
-        let grasps: Vec<Grasp> = net
-            .detect(fc.view(), &folded, top_k)?
+        let views_per_net = fcs.len() / nets.len();
+        let mut queries_folded = Vec::new();
+        for net in &nets {
+            let fs = net
+                .encode_sketch(&sketch)
+                .with_context(|| format!("encoding sketch {}", q.sketch_key_id))?;
+            queries_folded.push(net.fold_query(&fs)?);
+        }
+        let views: Vec<View> = fcs
+            .iter()
+            .enumerate()
+            .map(|(i, (fc, is_mirror))| View {
+                head: nets[i / views_per_net].head(),
+                fc: fc.view(),
+                query: &queries_folded[i / views_per_net],
+                mirrored: *is_mirror,
+            })
+            .collect();
+        let detected = if views.len() == 1 {
+            nets[0].detect(fcs[0].0.view(), &queries_folded[0], top_k)?
+        } else {
+            detect_views(&views, top_k)?
+        };
+        let grasps: Vec<Grasp> = detected
             .iter()
             .map(|g| sketchgrasp_detector::resize::to_frame(g, *seen, *frame))
             .collect();
@@ -324,7 +369,8 @@ mod tests {
             data: data.to_path_buf(),
             split: "testA".into(),
             image_set: "test".into(),
-            weights: None,
+            weights: Vec::new(),
+            mirror: false,
             predictions: None,
             baseline: None,
             json: None,
@@ -352,7 +398,7 @@ mod tests {
             dir.path().join("b.json"),
         );
         run(Args {
-            weights: Some(model),
+            weights: vec![model],
             json: Some(direct.clone()),
             save_predictions: Some(saved.clone()),
             ..args(&data)
@@ -376,5 +422,37 @@ mod tests {
         // Something to compare: the model finds some of the grasps on these scenes.
         assert!(read(&direct)["R@10"].as_f64().unwrap() > 0.0);
         assert_eq!(read(&direct), read(&rescored));
+    }
+
+    #[test]
+    fn a_model_twice_scores_as_the_model_and_its_mirror_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        let cfg = DatasetConfig {
+            scenes: 2,
+            seed: 6,
+            scene: SceneConfig::with_size(320, 240),
+            test_fraction: 1.0,
+            sketches: [2, 2, 2],
+        };
+        write_dataset(&data, &cfg, |_| {}).unwrap();
+        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default");
+        let outs = [0, 1, 2].map(|i| dir.path().join(format!("{i}.json")));
+        let settings = [(1, false), (2, false), (1, true)];
+        for (out, (copies, mirror)) in outs.iter().zip(settings) {
+            run(Args {
+                weights: vec![model.clone(); copies],
+                mirror,
+                json: Some(out.clone()),
+                ..args(&data)
+            })
+            .unwrap();
+        }
+        let read = |p: &std::path::Path| -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        assert!(read(&outs[0])["R@10"].as_f64().unwrap() > 0.0);
+        assert_eq!(read(&outs[0]), read(&outs[1]));
+        assert!(read(&outs[2])["R@10"].as_f64().unwrap() > 0.0);
     }
 }

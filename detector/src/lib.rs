@@ -29,6 +29,7 @@
 pub mod anchors;
 pub mod boxes;
 pub mod decode;
+pub mod ensemble;
 pub mod error;
 pub mod fusion;
 pub mod head;
