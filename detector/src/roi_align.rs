@@ -56,7 +56,8 @@ fn sample_coord(start: f32, bin: f32, p: usize, i: usize, g: usize) -> f32 {
 /// ROI Align of every box over an `h × w × c` map; returns `boxes.len() × P × P × C`.
 ///
 /// Fast path: per bin the `4·g²` (pixel, weight) taps are gathered first (the weight is separable in
-/// y and x), then accumulated over all channels at once, which is contiguous in NHWC.
+/// y and x), then accumulated over all channels at once, which is contiguous in NHWC, in the CPU's
+/// widest vectors.
 pub fn roi_align(
     map: &[f32],
     h: usize,
@@ -65,16 +66,33 @@ pub fn roi_align(
     boxes: &[BoxXyxy],
     params: RoiAlignParams,
 ) -> Vec<f32> {
+    debug_assert_eq!(map.len(), h * w * c);
+    let pool = params.pool;
+    let mut out = vec![0.0f32; boxes.len() * pool * pool * c];
+    if h == 0 || w == 0 {
+        return out;
+    }
+    sketchgrasp_model::vectorised!(align_all(map, h, w, c, boxes, params, &mut out));
+    out
+}
+
+/// The fast path's loops, compiled inside each [`sketchgrasp_model::vectorised!`] variant: the
+/// channel loop is where the time goes.
+#[inline(always)]
+fn align_all(
+    map: &[f32],
+    h: usize,
+    w: usize,
+    c: usize,
+    boxes: &[BoxXyxy],
+    params: RoiAlignParams,
+    out: &mut [f32],
+) {
     let RoiAlignParams {
         spatial_scale,
         pool,
         sampling_ratio: g,
     } = params;
-    debug_assert_eq!(map.len(), h * w * c);
-    let mut out = vec![0.0f32; boxes.len() * pool * pool * c];
-    if h == 0 || w == 0 {
-        return out;
-    }
     let inv_count = 1.0 / (g * g).max(1) as f32;
     let mut ytaps = Vec::with_capacity(g);
     let mut xtaps = Vec::with_capacity(g);
@@ -109,7 +127,6 @@ pub fn roi_align(
             }
         }
     }
-    out
 }
 
 /// torchvision's bilinear interpolation, transcribed literally (one channel at a time).

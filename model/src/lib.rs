@@ -31,6 +31,7 @@
 pub mod config;
 pub mod grasp;
 pub mod ops;
+pub mod simd;
 pub mod tensor;
 pub mod trunk;
 pub mod weights;

@@ -328,7 +328,7 @@ impl GraphSketchEncoder {
             }
             scratch.max.resize(h, 0.0);
             let (ab, z, max) = (&scratch.ab, &mut scratch.z, &mut scratch.max);
-            vectorised!(edge_tail(l, h, bias, nb, ab, z, max));
+            sketchgrasp_model::vectorised!(edge_tail(l, h, bias, nb, ab, z, max));
         }
         // Projection (BN folded), max over nodes, then bias and ReLU.
         scratch.proj.resize(n * self.channels, 0.0);
@@ -339,7 +339,7 @@ impl GraphSketchEncoder {
             let p = MatMut::from_row_major_slice_mut(&mut scratch.proj, n, self.channels);
             matmul(p, Accum::Replace, zm, wt, 1.0, self.par);
         }
-        vectorised!(max_over_rows(&scratch.proj, &self.proj_bias_folded, out));
+        sketchgrasp_model::vectorised!(max_over_rows(&scratch.proj, &self.proj_bias_folded, out));
         Ok(())
     }
 
@@ -406,39 +406,6 @@ impl GraphSketchEncoder {
         Ok(fs)
     }
 }
-
-/// Calls a function compiled for the widest vector unit this CPU has (AVX-512, else AVX2, else
-/// the build's baseline), found at run time: the element-wise loops after the GEMMs then run 16
-/// lanes at a time instead of the baseline's 4. The arithmetic is the same in every variant.
-macro_rules! vectorised {
-    ($f:ident($($arg:expr),* $(,)?)) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            #[target_feature(enable = "avx512f")]
-            unsafe fn wide(f: impl FnOnce()) {
-                f()
-            }
-            #[target_feature(enable = "avx2")]
-            unsafe fn medium(f: impl FnOnce()) {
-                f()
-            }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU has AVX-512F (checked just above).
-                unsafe { wide(#[inline(always)] || $f($($arg),*)) }
-            } else if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2 (checked just above).
-                unsafe { medium(#[inline(always)] || $f($($arg),*)) }
-            } else {
-                $f($($arg),*)
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            $f($($arg),*)
-        }
-    }};
-}
-use vectorised;
 
 /// One EdgeConv layer's work after its GEMM: from `ab` (N × 2H: the node half A, the neighbour
 /// half B) it writes x_l into its column block of `z` (N × 4H); `m` holds H values.
