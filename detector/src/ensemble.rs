@@ -13,7 +13,7 @@
 use crate::boxes::BoxXyxy;
 use crate::decode::softmax;
 use crate::error::DetectorError;
-use crate::head::{FoldedQuery, GraspHead, Proposals, RoiOutput, RpnMaps};
+use crate::head::{FoldedQuery, GraspHead, RoiOutput, RpnMaps};
 use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_model::TensorView;
 
@@ -197,10 +197,6 @@ pub fn detect_views(views: &[View<'_>], top_k: usize) -> Result<Vec<Grasp>, Dete
             .collect(),
         box_deltas: deltas,
     };
-    let proposals = Proposals {
-        boxes: proposals.boxes,
-        scores: proposals.scores,
-    };
     Ok(head0.decode(&proposals, &roi, mean.h, mean.w, top_k))
 }
 
@@ -232,6 +228,20 @@ mod tests {
             [80.0, 90.0],
             [20.0, 70.0],
         ])])
+    }
+
+    fn view<'a>(
+        net: &'a Network,
+        fc: &'a sketchgrasp_model::Tensor,
+        query: &'a FoldedQuery,
+        mirrored: bool,
+    ) -> View<'a> {
+        View {
+            head: net.head(),
+            fc: fc.view(),
+            query,
+            mirrored,
+        }
     }
 
     fn mirror_grasp(g: &Grasp, width: f32) -> Grasp {
@@ -290,20 +300,10 @@ mod tests {
             .unwrap();
         let plain = net.detect(fc.view(), &q, 20).unwrap();
         assert!(!plain.is_empty());
-        let view = View {
-            head: net.head(),
-            fc: fc.view(),
-            query: &q,
-            mirrored: false,
-        };
-        assert_grasps_close(&detect_views(&[view], 20).unwrap(), &plain, 1e-4);
+        let once = [view(&net, &fc, &q, false)];
+        assert_grasps_close(&detect_views(&once, 20).unwrap(), &plain, 1e-4);
         // The same view twice averages to itself.
-        let twice = [false, false].map(|mirrored| View {
-            head: net.head(),
-            fc: fc.view(),
-            query: &q,
-            mirrored,
-        });
+        let twice = [false, false].map(|mirrored| view(&net, &fc, &q, mirrored));
         assert_grasps_close(&detect_views(&twice, 20).unwrap(), &plain, 1e-4);
     }
 
@@ -323,13 +323,8 @@ mod tests {
             .map(|g| mirror_grasp(g, 64.0))
             .collect();
         assert!(!want.is_empty());
-        let view = View {
-            head: net.head(),
-            fc: fc.view(),
-            query: &q,
-            mirrored: true,
-        };
-        assert_grasps_close(&detect_views(&[view], 20).unwrap(), &want, 1e-3);
+        let once = [view(&net, &fc, &q, true)];
+        assert_grasps_close(&detect_views(&once, 20).unwrap(), &want, 1e-3);
     }
 
     #[test]
@@ -344,20 +339,7 @@ mod tests {
         let fc = a.encode_image(&frame(64, 48), 64, 48).unwrap();
         let fs = a.encode_sketch(&sketch()).unwrap();
         let (qa, qb) = (a.fold_query(&fs).unwrap(), b.fold_query(&fs).unwrap());
-        let views = [
-            View {
-                head: a.head(),
-                fc: fc.view(),
-                query: &qa,
-                mirrored: false,
-            },
-            View {
-                head: b.head(),
-                fc: fc.view(),
-                query: &qb,
-                mirrored: false,
-            },
-        ];
+        let views = [view(&a, &fc, &qa, false), view(&b, &fc, &qb, false)];
         let err = detect_views(&views, 5).unwrap_err().to_string();
         assert!(err.contains("RPN settings"), "{err}");
     }
