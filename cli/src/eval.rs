@@ -166,7 +166,7 @@ fn evaluate_model(
         }
         let (fcs, seen, frame) = &cached.as_ref().expect("set above").1;
         let sketch = Sketch::new(q.sketch.iter().map(|s| Stroke::new(s.clone())).collect());
-        let views_per_net = fcs.len() / nets.len();
+        let views_per_net = 1 + mirror as usize;
         let mut queries_folded = Vec::new();
         for net in &nets {
             let fs = net
@@ -184,6 +184,8 @@ fn evaluate_model(
                 mirrored: *is_mirror,
             })
             .collect();
+        // One plain view: the network's own detect, so single-model figures stay bit-for-bit
+        // those of earlier builds (the fused path rounds through ln p).
         let detected = if views.len() == 1 {
             nets[0].detect(fcs[0].0.view(), &queries_folded[0], top_k)?
         } else {
