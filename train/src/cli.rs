@@ -79,6 +79,10 @@ pub struct Args {
     /// negatives for the sketch grounding).
     #[arg(long)]
     other_negatives: bool,
+    /// Objects per training scene, `MIN-MAX` (synthetic data only; the world's default is 1-6,
+    /// and evaluation scenes keep it). More objects give each query more distractors.
+    #[arg(long, value_parser = parse_object_range)]
+    scene_objects: Option<(usize, usize)>,
     /// Weight of an auxiliary loss that trains the trunk to name the category seen in each Fc
     /// cell (from the synthetic world's masks; a training-only head, never exported); 0 is off.
     #[arg(long, default_value_t = 0.0)]
@@ -109,6 +113,19 @@ pub struct Args {
     /// model), to pick one on a validation set or average several with `sketchgrasp average`.
     #[arg(long)]
     keep_checkpoints: bool,
+}
+
+/// `MIN-MAX`, e.g. `3-6`.
+fn parse_object_range(s: &str) -> Result<(usize, usize), String> {
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("`{s}`: expected MIN-MAX, e.g. 3-6"))
+    };
+    match s.split_once('-') {
+        Some((a, b)) => Ok((parse(a)?, parse(b)?)),
+        None => Err(format!("`{s}`: expected MIN-MAX, e.g. 3-6")),
+    }
 }
 
 enum Data {
@@ -160,12 +177,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .parse()
             .with_context(|| format!("--data `{}`: SEED must be an integer", args.data))?;
         match kind {
-            "synthetic" => Data::World(WorldSource::new(
-                sketchgrasp_world::SceneConfig::with_size(w as u32, h as u32),
-                seed,
-                args.sketches_per_class,
-                &config.sketch,
-            )),
+            "synthetic" => {
+                let world = WorldSource::new(
+                    sketchgrasp_world::SceneConfig::with_size(w as u32, h as u32),
+                    seed,
+                    args.sketches_per_class,
+                    &config.sketch,
+                );
+                Data::World(match args.scene_objects {
+                    Some((min, max)) => world
+                        .with_train_objects(min, max)
+                        .context("--scene-objects")?,
+                    None => world,
+                })
+            }
             "toy" => Data::Toy(ToySource {
                 width: w,
                 height: h,
@@ -176,6 +201,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ),
         }
     };
+    if args.scene_objects.is_some() && !matches!(data, Data::World(_)) {
+        bail!("--scene-objects needs synthetic data (--data synthetic:SEED)");
+    }
     let cfg = TrainConfig {
         iterations: args.iterations,
         seed: args.seed,
@@ -345,4 +373,19 @@ fn evaluate(net: &Network, data: &Data, args: &Args) -> anyhow::Result<()> {
         serde_json::to_string_pretty(&rows)?,
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_object_range;
+
+    #[test]
+    fn object_ranges_parse_and_bad_ones_say_the_form() {
+        assert_eq!(parse_object_range("3-6"), Ok((3, 6)));
+        assert_eq!(parse_object_range(" 2 - 4 "), Ok((2, 4)));
+        for bad in ["3", "3..6", "a-6", "-"] {
+            let e = parse_object_range(bad).unwrap_err();
+            assert!(e.contains("MIN-MAX"), "{bad}: {e}");
+        }
+    }
 }

@@ -21,7 +21,11 @@ use sketchgrasp_world::{generate_sketch, Category, Scene, SceneConfig, SketchSpl
 const EVAL_DOMAIN: u64 = 1 << 40;
 
 pub struct WorldSource {
+    /// The world of the evaluation scenes.
     pub scene: SceneConfig,
+    /// The world of the training scenes: `scene`, unless [`WorldSource::with_train_objects`]
+    /// changed how many objects they hold.
+    pub train_scene: SceneConfig,
     pub seed: u64,
     pub sketches_per_class: Option<u64>,
     pub preprocess: PreprocessConfig,
@@ -100,6 +104,7 @@ impl WorldSource {
         sketch: &SketchEncoderConfig,
     ) -> Self {
         Self {
+            train_scene: scene.clone(),
             scene,
             seed,
             sketches_per_class,
@@ -107,14 +112,25 @@ impl WorldSource {
         }
     }
 
-    fn generate(&self, seed: u64) -> Result<Scene> {
-        Scene::generate(&self.scene, seed).map_err(|e| TrainError::Data(e.to_string()))
+    /// Training scenes with `min..=max` objects (evaluation scenes keep theirs): more objects
+    /// give each query more distractors to tell its object from.
+    pub fn with_train_objects(mut self, min: usize, max: usize) -> Result<Self> {
+        self.train_scene.min_objects = min;
+        self.train_scene.max_objects = max;
+        self.train_scene
+            .validate()
+            .map_err(|e| TrainError::Data(format!("training scenes: {e}")))?;
+        Ok(self)
+    }
+
+    fn generate(config: &SceneConfig, seed: u64) -> Result<Scene> {
+        Scene::generate(config, seed).map_err(|e| TrainError::Data(e.to_string()))
     }
 
     /// Evaluation scene `i` of `split` with its queries and their categories.
     pub fn eval_scene(&self, split: SketchSplit, i: u64) -> Result<(Scene, Sample, Vec<Category>)> {
         let seed = EVAL_DOMAIN | (self.seed.wrapping_mul(0x1_0000) + i);
-        let scene = self.generate(seed)?;
+        let scene = Self::generate(&self.scene, seed)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ split.name().len() as u64);
         let mut pick = |r: &mut ChaCha8Rng| r.random_range(0..1_000_000u64);
         let (sample, cats) = scene_sample(&scene, split, &mut rng, &mut pick, &self.preprocess)?;
@@ -128,7 +144,7 @@ impl DataSource for WorldSource {
         for attempt in 0..16u64 {
             let seed = (self.seed.wrapping_mul(0x9E37_79B9) ^ (iteration << 4 | attempt))
                 & (EVAL_DOMAIN - 1);
-            let scene = self.generate(seed)?;
+            let scene = Self::generate(&self.train_scene, seed)?;
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let k = self.sketches_per_class;
             let mut pick = |r: &mut ChaCha8Rng| match k {
@@ -168,5 +184,45 @@ impl DataSource for WorldSource {
             }
         }
         Ok(Some(out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn source() -> WorldSource {
+        let sketch = sketchgrasp_model::config::ModelConfig::paper().sketch;
+        WorldSource::new(SceneConfig::with_size(96, 64), 3, None, &sketch)
+    }
+
+    #[test]
+    fn training_scenes_take_the_object_count_and_evaluation_scenes_keep_theirs() {
+        let mut single = source().with_train_objects(1, 1).unwrap();
+        let mut crowded = source().with_train_objects(6, 6).unwrap();
+        let (mut most_single, mut most_crowded) = (0, 0);
+        for i in 0..8 {
+            most_single = most_single.max(single.sample(i).unwrap().queries.len());
+            most_crowded = most_crowded.max(crowded.sample(i).unwrap().queries.len());
+        }
+        assert_eq!(most_single, 1);
+        assert!(
+            most_crowded >= 4,
+            "at most {most_crowded} queries in 6-object scenes"
+        );
+        let plain = source();
+        for s in [&single, &crowded] {
+            let (a, _, _) = s.eval_scene(SketchSplit::TestA, 2).unwrap();
+            let (b, _, _) = plain.eval_scene(SketchSplit::TestA, 2).unwrap();
+            assert_eq!(a.rgb, b.rgb);
+        }
+    }
+
+    #[test]
+    fn an_impossible_object_count_is_refused_by_name() {
+        for (min, max) in [(0, 3), (5, 3), (1, 9)] {
+            let e = source().with_train_objects(min, max).err().unwrap();
+            assert!(e.to_string().contains("training scenes"), "{e}");
+        }
     }
 }
