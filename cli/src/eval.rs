@@ -7,7 +7,7 @@
 
 use anyhow::{bail, Context};
 use sketchgrasp_model::grasp::Grasp;
-use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query};
+use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query, QueryResult};
 use sketchgrasp_world::metrics::{landed_category, matches_any};
 use sketchgrasp_world::metrics::{Metrics, KS};
 use sketchgrasp_world::Category;
@@ -70,11 +70,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             a.image_set
         );
     }
-    let (method, metrics) = if let Some(p) = &a.predictions {
+    let (method, metrics, results) = if let Some(p) = &a.predictions {
         let text =
             std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
         let preds = parse_predictions(&text, &p.display().to_string(), &set)?;
-        let (m, _) = set.evaluate(|q: &Query| {
+        let (m, r) = set.evaluate(|q: &Query| {
             Ok::<_, anyhow::Error>(
                 preds
                     .get(&(q.image_id.to_string(), q.category))
@@ -82,24 +82,29 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     .unwrap_or_default(),
             )
         })?;
-        (format!("predictions {}", p.display()), m)
+        (format!("predictions {}", p.display()), m, r)
     } else if let Some(Baseline::SketchAgnostic) = a.baseline {
-        let (m, _) = set.evaluate(set.sketch_agnostic(0))?;
-        ("sketch-agnostic".to_string(), m)
+        let (m, r) = set.evaluate(set.sketch_agnostic(0))?;
+        ("sketch-agnostic".to_string(), m, r)
     } else if !a.weights.is_empty() {
-        let (metrics, predictions) = evaluate_model(&set, &a.weights, a.mirror, a.top_k)?;
+        let (metrics, results, predictions) = evaluate_model(&set, &a.weights, a.mirror, a.top_k)?;
         if let Some(out) = &a.save_predictions {
             std::fs::write(out, predictions_json(&predictions).to_string())
                 .with_context(|| format!("writing {}", out.display()))?;
         }
         let names: Vec<String> = a.weights.iter().map(|d| d.display().to_string()).collect();
         let mirror = if a.mirror { " with its mirror" } else { "" };
-        (format!("model {}{mirror}", names.join(" + ")), metrics)
+        (
+            format!("model {}{mirror}", names.join(" + ")),
+            metrics,
+            results,
+        )
     } else {
         bail!(
             "choose a predictor: --weights DIR, --predictions FILE or --baseline sketch-agnostic"
         );
     };
+    print_by_categories(&set.top1_by_categories(&results));
     print_table(split, &method, &metrics);
     if let Some(out) = &a.json {
         std::fs::write(out, to_json(split, &metrics).to_string())
@@ -116,7 +121,7 @@ fn evaluate_model(
     dirs: &[PathBuf],
     mirror: bool,
     top_k: usize,
-) -> anyhow::Result<(Metrics, Vec<QueryGrasps>)> {
+) -> anyhow::Result<(Metrics, Vec<QueryResult>, Vec<QueryGrasps>)> {
     use sketchgrasp_detector::ensemble::{detect_views, mirror_rgb8, View};
     use sketchgrasp_detector::Network;
     use sketchgrasp_sketch::{Sketch, Stroke};
@@ -142,7 +147,7 @@ fn evaluate_model(
     let mut misses = MissKinds::default();
     let mut grounding = Grounding::default();
     let mut predictions = Vec::new();
-    let (m, _) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
+    let (m, results) = set.evaluate(|q: &Query| -> anyhow::Result<Vec<Grasp>> {
         if cached.as_ref().is_none_or(|(id, _)| id != q.image_id) {
             let img = image::open(&q.image_path)
                 .with_context(|| format!("reading {}", q.image_path.display()))?
@@ -213,7 +218,7 @@ fn evaluate_model(
     );
     misses.print(queries);
     grounding.print();
-    Ok((m, predictions))
+    Ok((m, results, predictions))
 }
 
 /// The predictions file `--predictions` reads (`sketchgrasp_world::eval::parse_predictions`).
@@ -326,6 +331,23 @@ impl MissKinds {
             pct(self.elsewhere)
         );
     }
+}
+
+/// R@1 by the number of categories in the query's image: how the grounding holds up in clutter.
+fn print_by_categories(rows: &[(usize, usize, usize)]) {
+    let cells: Vec<String> = rows
+        .iter()
+        .map(|&(n, hits, queries)| {
+            format!(
+                "{n}: {:.1} ({queries})",
+                100.0 * hits as f64 / queries.max(1) as f64
+            )
+        })
+        .collect();
+    println!(
+        "R@1 % by categories in the image (queries): {}",
+        cells.join(", ")
+    );
 }
 
 fn print_table(split: SketchSplit, method: &str, m: &Metrics) {

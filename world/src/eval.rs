@@ -170,6 +170,25 @@ impl EvalSet {
         Ok((Metrics::from_queries(&per), results))
     }
 
+    /// R@1 by how many categories the query's image holds (with one there is nothing to confuse
+    /// the sketch with): `(categories, top-1 hits, queries)`, fewest categories first.
+    pub fn top1_by_categories(&self, results: &[QueryResult]) -> Vec<(usize, usize, usize)> {
+        let size: HashMap<&str, usize> = self
+            .images
+            .iter()
+            .map(|i| (i.id.as_str(), i.by_category.len()))
+            .collect();
+        let mut by: BTreeMap<usize, (usize, usize)> = BTreeMap::new();
+        for r in results {
+            let e = by
+                .entry(size.get(r.image_id.as_str()).copied().unwrap_or(0))
+                .or_default();
+            e.0 += r.correct.first().copied().unwrap_or(false) as usize;
+            e.1 += 1;
+        }
+        by.into_iter().map(|(n, (hit, q))| (n, hit, q)).collect()
+    }
+
     /// The sketch-agnostic baseline: ground-truth grasps drawn at random from all objects in the
     /// image, i.e. a perfect grasp detector that ignores the sketch.
     pub fn sketch_agnostic(

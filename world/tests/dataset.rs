@@ -88,15 +88,28 @@ fn evaluation_of_oracle_baseline_and_predictions_files() {
                 .map(move |(c, g)| ((i.id.clone(), *c), g.clone()))
         })
         .collect();
-    let (m, _) = set
+    let (m, results) = set
         .evaluate(|q| Ok::<_, ()>(truth[&(q.image_id.to_string(), q.category)].clone()))
         .unwrap();
     assert_eq!(m.queries, n);
     assert_eq!(m.recall[0], 1.0);
+    let by_size = set.top1_by_categories(&results);
+    assert_eq!(by_size.iter().map(|r| r.2).sum::<usize>(), n);
+    for &(cats, hits, queries) in &by_size {
+        assert_eq!(hits, queries, "the oracle misses in {cats}-category images");
+        // Each image of `cats` categories asks `cats` queries.
+        let images = set
+            .images
+            .iter()
+            .filter(|i| i.by_category.len() == cats)
+            .count();
+        assert_eq!(queries, cats * images);
+    }
 
     // Predicting nothing scores zero everywhere.
-    let (m, _) = set.evaluate(|_| Ok::<_, ()>(Vec::new())).unwrap();
+    let (m, results) = set.evaluate(|_| Ok::<_, ()>(Vec::new())).unwrap();
     assert!(m.recall.iter().chain(&m.precision).all(|&v| v == 0.0));
+    assert!(set.top1_by_categories(&results).iter().all(|r| r.1 == 0));
 
     // The sketch-agnostic baseline sits between the two: with one category per image it is
     // perfect, with several it is not (unless the categories' grasps overlap).
