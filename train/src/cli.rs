@@ -232,6 +232,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "train": &cfg,
         "data": &args.data,
         "sketches_per_class": args.sketches_per_class,
+        "scene_objects": args.scene_objects.map(|(min, max)| [min, max]),
         "threads": args.threads,
         "init_from": args.init_from.as_ref().map(|p| p.display().to_string()),
     });
