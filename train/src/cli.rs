@@ -94,6 +94,10 @@ pub struct Args {
     /// detection loss (fresh runs only; 0 = end to end from the start).
     #[arg(long, default_value_t = 0)]
     pretrain_sketch: u64,
+    /// Cosine margin of the sketch pretraining's classifier (CosFace, e.g. 0.35): pushes the
+    /// categories apart in angle. 0 keeps the plain linear classifier.
+    #[arg(long, default_value_t = 0.0)]
+    pretrain_sketch_margin: f32,
     /// Pretrain the trunk as a category classifier on object crops for this many steps before
     /// the detection loss (fresh runs only, data with masks; 0 = off).
     #[arg(long, default_value_t = 0)]
@@ -138,6 +142,14 @@ enum Data {
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.threads == 0 {
         bail!("--threads must be at least 1");
+    }
+    if !(args.pretrain_sketch_margin.is_finite()
+        && (0.0..1.0).contains(&args.pretrain_sketch_margin))
+    {
+        bail!(
+            "--pretrain-sketch-margin must lie in [0, 1), got {}",
+            args.pretrain_sketch_margin
+        );
     }
     if !(args.lr_gamma.is_finite() && args.lr_gamma > 0.0) {
         bail!(
@@ -215,6 +227,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         queries_per_image: args.queries_per_image.max(1),
         warmup: args.warmup,
         sketch_pretrain_steps: args.pretrain_sketch,
+        sketch_pretrain_margin: args.pretrain_sketch_margin,
         trunk_pretrain_steps: args.pretrain_trunk,
         roi_other_negatives: args.other_negatives,
         aux_seg_weight: args.aux_seg,
@@ -378,7 +391,33 @@ fn evaluate(net: &Network, data: &Data, args: &Args) -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_object_range;
+    use super::{parse_object_range, run, Args};
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    #[test]
+    fn a_margin_outside_zero_to_one_is_refused_by_name() {
+        for bad in ["1.5", "-0.1", "NaN"] {
+            let margin = format!("--pretrain-sketch-margin={bad}");
+            let argv = [
+                "train",
+                "--data",
+                "toy:1",
+                "--config",
+                "none.toml",
+                "--out",
+                "none",
+            ];
+            let wrap = Wrap::try_parse_from(argv.into_iter().chain([margin.as_str()]));
+            let e = run(wrap.unwrap().args).unwrap_err().to_string();
+            assert!(e.contains("--pretrain-sketch-margin"), "{bad}: {e}");
+        }
+    }
 
     #[test]
     fn object_ranges_parse_and_bad_ones_say_the_form() {

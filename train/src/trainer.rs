@@ -57,6 +57,11 @@ pub struct TrainConfig {
     /// the detection loss; 0 trains end to end from the start.
     #[serde(default)]
     pub sketch_pretrain_steps: u64,
+    /// Additive cosine margin of the sketch pretraining's classifier (CosFace): with `m > 0` the
+    /// logits are `SCALE · cos(Fs, w_k)`, less `SCALE · m` at the true category, which pushes the
+    /// categories apart in angle; 0 is the plain linear classifier.
+    #[serde(default)]
+    pub sketch_pretrain_margin: f32,
     /// Add the other objects' ground-truth grasp boxes to each query's ROI batch as background
     /// (hard negatives for the sketch grounding).
     #[serde(default)]
@@ -100,6 +105,7 @@ impl Default for TrainConfig {
             checkpoint_every: 500,
             augment: Augment::default(),
             sketch_pretrain_steps: 0,
+            sketch_pretrain_margin: 0.0,
             roi_other_negatives: false,
             aux_seg_weight: 0.0,
             trunk_pretrain_steps: 0,
@@ -663,18 +669,50 @@ fn remember(recent: &mut Vec<SketchGraph>, sample: &Sample, cfg: &TrainConfig) {
 /// One step of a pretraining stage: a linear classifier `(w, b)` on `features` (`[B, C]`),
 /// cross-entropy against `labels`, an SGD step at `lr` on `vars`. Returns (loss, batch accuracy);
 /// a non-finite loss is a divergence, named by `what`.
+/// The scale of the cosine-margin logits (CosFace's `s`).
+pub const COSINE_SCALE: f32 = 16.0;
+
+/// CosFace logits `[B, K]`: `COSINE_SCALE · cos(features_i, w_k)`, and the same less
+/// `COSINE_SCALE · margin` at each row's label (the one the loss sees).
+pub fn cosine_margin_logits(
+    features: &Tensor,
+    w: &Tensor,
+    labels: &[u32],
+    margin: f32,
+) -> Result<(Tensor, Tensor)> {
+    let unit = |x: &Tensor| -> Result<Tensor> {
+        let norm = (x.sqr()?.sum_keepdim(1)? + 1e-12)?.sqrt()?;
+        Ok(x.broadcast_div(&norm)?)
+    };
+    let cos = (unit(features)?.matmul(&unit(w)?.t()?)? * COSINE_SCALE as f64)?;
+    let k = w.dim(0)?;
+    let mut offset = vec![0.0f32; labels.len() * k];
+    for (i, &l) in labels.iter().enumerate() {
+        offset[i * k + l as usize] = COSINE_SCALE * margin;
+    }
+    let offset = Tensor::from_vec(offset, (labels.len(), k), features.device())?;
+    Ok(((&cos - offset)?, cos))
+}
+
 fn classifier_step(
     features: &Tensor,
     (w, b): (&Var, &Var),
     labels: &[u32],
+    margin: f32,
     (sgd, vars, cfg, lr): (&mut Sgd, &BTreeMap<String, Var>, &TrainConfig, f64),
     what: impl Fn() -> String,
 ) -> Result<(f32, f32)> {
-    let logits = features
-        .matmul(&w.as_tensor().t()?)?
-        .broadcast_add(b.as_tensor())?;
+    // The loss sees `train`; the batch accuracy is read from `logits`.
+    let (train, logits) = if margin > 0.0 {
+        cosine_margin_logits(features, w.as_tensor(), labels, margin)?
+    } else {
+        let l = features
+            .matmul(&w.as_tensor().t()?)?
+            .broadcast_add(b.as_tensor())?;
+        (l.clone(), l)
+    };
     let target = Tensor::from_vec(labels.to_vec(), labels.len(), features.device())?;
-    let loss = candle_nn::loss::cross_entropy(&logits, &target)?;
+    let loss = candle_nn::loss::cross_entropy(&train, &target)?;
     let pred: Vec<u32> = logits.argmax(1)?.to_vec1()?;
     let correct = pred.iter().zip(labels).filter(|(p, l)| p == l).count();
     let accuracy = correct as f32 / labels.len().max(1) as f32;
@@ -746,6 +784,7 @@ pub fn pretrain_sketch(
             &fs,
             (&w, &b),
             &labels,
+            cfg.sketch_pretrain_margin,
             (&mut sgd, &vars, cfg, cfg.lr * 5.0),
             || format!("sketch pretraining step {step}"),
         )?;
@@ -942,6 +981,7 @@ pub fn pretrain_trunk(
             &pooled,
             (&w, &b),
             &labels,
+            0.0,
             (&mut sgd, &vars, cfg, cfg.lr),
             || format!("trunk pretraining step {step}"),
         )?;
@@ -1053,6 +1093,43 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cosine_margin_logits_match_a_naive_computation() {
+        let dev = candle_core::Device::Cpu;
+        let (f, w) = (
+            vec![1.0f32, 2.0, -1.0, 0.5, 0.0, 3.0],
+            vec![
+                0.3f32, -1.0, 2.0, 1.0, 1.0, 1.0, -2.0, 0.5, 0.1, 0.0, 4.0, -1.0,
+            ],
+        );
+        let (b, k, c) = (2, 4, 3);
+        let labels = [2u32, 0];
+        let ft = Tensor::from_vec(f.clone(), (b, c), &dev).unwrap();
+        let wt = Tensor::from_vec(w.clone(), (k, c), &dev).unwrap();
+        let (train, logits) = cosine_margin_logits(&ft, &wt, &labels, 0.35).unwrap();
+        let (train, logits) = (
+            train.to_vec2::<f32>().unwrap(),
+            logits.to_vec2::<f32>().unwrap(),
+        );
+        let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        for i in 0..b {
+            let fi = &f[i * c..(i + 1) * c];
+            for j in 0..k {
+                let wj = &w[j * c..(j + 1) * c];
+                let dot: f32 = fi.iter().zip(wj).map(|(a, b)| a * b).sum();
+                let cos = COSINE_SCALE * dot / (norm(fi) * norm(wj));
+                let want = cos
+                    - if j == labels[i] as usize {
+                        COSINE_SCALE * 0.35
+                    } else {
+                        0.0
+                    };
+                assert!((logits[i][j] - cos).abs() < 1e-4, "({i}, {j})");
+                assert!((train[i][j] - want).abs() < 1e-4, "({i}, {j})");
+            }
+        }
+    }
 
     #[test]
     fn balanced_weights_give_objects_and_table_half_each() {

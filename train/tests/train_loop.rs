@@ -338,6 +338,25 @@ impl DataSource for LineSketches {
 }
 
 #[test]
+fn sketch_pretraining_with_a_cosine_margin_separates_the_classes_too() {
+    let net = Network::new(&tiny_config(), 4).unwrap();
+    let cfg = TrainConfig {
+        sketch_pretrain_steps: 60,
+        sketch_pretrain_margin: 0.35,
+        ..tiny_train(0)
+    };
+    let mut losses = Vec::new();
+    let last = trainer::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, loss, _| {
+        losses.push(loss)
+    })
+    .unwrap()
+    .expect("labelled sketches");
+    assert_eq!(last.1, 1.0, "final batch accuracy; losses {losses:?}");
+    assert!(losses.iter().all(|l| l.is_finite()));
+    assert!(losses[59] < losses[0], "{losses:?}");
+}
+
+#[test]
 fn sketch_pretraining_separates_classes_and_touches_only_the_sketch_encoder() {
     let net = Network::new(&tiny_config(), 4).unwrap();
     let before = net.params.export();
