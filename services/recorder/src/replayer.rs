@@ -5,6 +5,9 @@
 //! Pacing: by the recorded log times scaled by `rate`, or `max_speed`, which never drops a frame:
 //! after each frame it waits for the pipeline's `grasp/detections` for that frame (backpressure
 //! through the pipeline itself, instead of overwriting a frame the image encoder has not taken).
+//! A frame recorded before the query it belongs to (a camera streaming before the sketch, or the
+//! recorder taking a frame ahead of the query that came with it) cannot be detected until that
+//! query is out, so its wait moves to just after the query ([`AckPlan`]).
 //! SIGINT/SIGTERM stop it between messages.
 //!
 //! ```no_run
@@ -55,6 +58,44 @@ pub struct ReplayStats {
     pub passes: u64,
     /// True when SIGINT/SIGTERM ended the replay early.
     pub interrupted: bool,
+}
+
+/// Which frame's detections a max-speed replay waits for, and when. The grasp detector holds a
+/// frame until the Fs of its query (or a newer one) has arrived, and a newer held frame replaces
+/// an older one. So a frame whose query is not out yet is waited for right after that query,
+/// and only the newest such frame: an older one is never answered.
+#[derive(Debug, Default)]
+pub struct AckPlan {
+    last_query: Option<u64>,
+    pending: Option<(u64, u64)>,
+}
+
+impl AckPlan {
+    /// After publishing `item`: the frame `seq` whose detections to wait for now, if any.
+    pub fn after(&mut self, item: &Item) -> Option<u64> {
+        match item {
+            Item::Frame(f) => {
+                let (seq, query) = (f.header.seq, f.header.query_id);
+                if self.last_query.is_some_and(|q| query <= q) {
+                    Some(seq)
+                } else {
+                    self.pending = Some((seq, query));
+                    None
+                }
+            }
+            Item::Query(q) => {
+                let id = q.header.query_id;
+                self.last_query = Some(self.last_query.map_or(id, |l| l.max(id)));
+                match self.pending {
+                    Some((seq, query)) if query <= id => {
+                        self.pending = None;
+                        Some(seq)
+                    }
+                    _ => None,
+                }
+            }
+        }
+    }
 }
 
 /// The publishing side of replay: the camera's and the sketch source's ports.
@@ -201,6 +242,7 @@ impl Replayer {
         };
         loop {
             let t0 = Instant::now();
+            let mut acks = AckPlan::default();
             for t in items {
                 if !opts.max_speed {
                     let offset = t.log_time.saturating_sub(first.log_time) as f64 / opts.rate;
@@ -214,16 +256,14 @@ impl Replayer {
                 })?;
                 published(&t.item, sketchgrasp_service_runtime::now_ns());
                 match &t.item {
-                    Item::Frame(f) => {
-                        stats.frames += 1;
-                        if opts.max_speed
-                            && !self.wait_for_detections(f.header.seq, opts.ack_timeout)?
-                        {
-                            stats.interrupted = true;
-                            return Ok(stats);
-                        }
-                    }
+                    Item::Frame(_) => stats.frames += 1,
                     Item::Query(_) => stats.queries += 1,
+                }
+                if let Some(seq) = acks.after(&t.item).filter(|_| opts.max_speed) {
+                    if !self.wait_for_detections(seq, opts.ack_timeout)? {
+                        stats.interrupted = true;
+                        return Ok(stats);
+                    }
                 }
             }
             stats.passes += 1;
@@ -232,5 +272,61 @@ impl Replayer {
                 return Ok(stats);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sketchgrasp_recording::model::{CameraFrame, Header, SketchQuery};
+
+    fn frame(seq: u64, query_id: u64) -> Item {
+        Item::Frame(CameraFrame {
+            header: Header {
+                seq,
+                query_id,
+                ..Default::default()
+            },
+            ..Default::default()
+        })
+    }
+
+    fn query(query_id: u64) -> Item {
+        Item::Query(SketchQuery {
+            header: Header {
+                query_id,
+                ..Default::default()
+            },
+            ..Default::default()
+        })
+    }
+
+    fn plan(items: &[Item]) -> Vec<Option<u64>> {
+        let mut p = AckPlan::default();
+        items.iter().map(|i| p.after(i)).collect()
+    }
+
+    #[test]
+    fn frames_after_their_query_are_waited_for_at_once() {
+        let items = [query(1), frame(0, 1), frame(1, 1)];
+        assert_eq!(plan(&items), [None, Some(0), Some(1)]);
+    }
+
+    #[test]
+    fn a_frame_recorded_before_its_query_is_waited_for_after_it() {
+        let items = [frame(0, 1), query(1), frame(1, 1)];
+        assert_eq!(plan(&items), [None, Some(0), Some(1)]);
+        // Before any query only the newest frame is answered (it replaces the held one).
+        let items = [frame(0, 0), frame(1, 0), query(1), frame(2, 1)];
+        assert_eq!(plan(&items), [None, None, Some(1), Some(2)]);
+    }
+
+    #[test]
+    fn a_switch_recorded_frame_first_waits_for_the_new_query() {
+        let items = [query(1), frame(0, 1), frame(1, 2), query(2), frame(2, 2)];
+        assert_eq!(plan(&items), [None, Some(0), None, Some(1), Some(2)]);
+        // A frame of an older query is answered with the current one.
+        let items = [query(2), frame(0, 1)];
+        assert_eq!(plan(&items), [None, Some(0)]);
     }
 }
