@@ -77,6 +77,8 @@ impl AckPlan {
             Item::Frame(f) => {
                 let (seq, query) = (f.header.seq, f.header.query_id);
                 if self.last_query.is_some_and(|q| query <= q) {
+                    // It also replaced any frame the detector was holding.
+                    self.pending = None;
                     Some(seq)
                 } else {
                     self.pending = Some((seq, query));
@@ -240,9 +242,10 @@ impl Replayer {
         let Some(first) = items.first() else {
             return Ok(stats);
         };
+        // Across passes: the pipeline keeps the last pass's query.
+        let mut acks = AckPlan::default();
         loop {
             let t0 = Instant::now();
-            let mut acks = AckPlan::default();
             for t in items {
                 if !opts.max_speed {
                     let offset = t.log_time.saturating_sub(first.log_time) as f64 / opts.rate;
@@ -328,5 +331,8 @@ mod tests {
         // A frame of an older query is answered with the current one.
         let items = [query(2), frame(0, 1)];
         assert_eq!(plan(&items), [None, Some(0)]);
+        // A held frame replaced by one that can be answered is not waited for later.
+        let items = [query(1), frame(0, 2), frame(1, 1), query(2)];
+        assert_eq!(plan(&items), [None, None, Some(1), None]);
     }
 }
