@@ -199,6 +199,7 @@ fn folded_layer4_head_equals_the_literal_computation() {
         layers: [1, 1, 1],
         base_width: 2,
         output_stride: 16,
+        batch_norm: Default::default(),
     };
     for cfg in [basic, bottleneck] {
         let mut tensors = random_head_tensors(&cfg, 21).unwrap();

@@ -78,6 +78,21 @@ pub struct TrunkConfig {
     /// `replace_stride_with_dilation`; same weight shapes, so weights fine-tune across strides).
     #[serde(default = "default_output_stride")]
     pub output_stride: usize,
+    /// Which statistics the trunk's BatchNorm layers normalise with at inference.
+    #[serde(default)]
+    pub batch_norm: BatchNormStats,
+}
+
+/// The statistics of the trunk's BatchNorm at inference.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BatchNormStats {
+    /// The running averages from training, folded into the convolutions (PyTorch's eval mode).
+    #[default]
+    Running,
+    /// Each image's own per-channel mean and variance over its pixels, as the training saw them
+    /// with one image per step (PyTorch's train mode at batch 1, without updating the averages).
+    Image,
 }
 
 fn default_output_stride() -> usize {
@@ -91,6 +106,7 @@ impl TrunkConfig {
             layers: [3, 4, 6],
             base_width: 64,
             output_stride: 16,
+            batch_norm: BatchNormStats::Running,
         }
     }
     pub fn resnet18(base_width: usize) -> Self {
@@ -99,6 +115,7 @@ impl TrunkConfig {
             layers: [2, 2, 2],
             base_width,
             output_stride: 16,
+            batch_norm: BatchNormStats::Running,
         }
     }
     pub fn resnet34(base_width: usize) -> Self {
@@ -107,6 +124,7 @@ impl TrunkConfig {
             layers: [3, 4, 6],
             base_width,
             output_stride: 16,
+            batch_norm: BatchNormStats::Running,
         }
     }
     /// Channels of the trunk's output Fc (ResNet-50: 1024).

@@ -6,12 +6,14 @@
 //! pad 1, then `layer1..layer3` with strides 1, 2, 2 and widths `base·{1, 2, 4}` (× 4 out for
 //! bottlenecks). A block's shortcut is `downsample.0` (1×1 conv, the block's stride) + `downsample.1`
 //! (BN) whenever the stride or channel count changes. BN is folded into every conv at load; each
-//! block's last conv carries the residual add and ReLU in its epilogue. `output_stride = 8` keeps
+//! block's last conv carries the residual add and ReLU in its epilogue. With
+//! `batch_norm = "image"` the BN stays apart and normalises each image with its own statistics,
+//! as training does at one image per step. `output_stride = 8` keeps
 //! `layer3` at stride 1 and dilates its 3×3 convolutions by 2, except the first block's first
 //! (torchvision's `replace_stride_with_dilation`); `output_stride = 4` does the same to `layer2`,
 //! and `layer3` then dilates by 4.
 
-use crate::config::{BlockKind, TrunkConfig};
+use crate::config::{BatchNormStats, BlockKind, TrunkConfig};
 use crate::ops::{
     max_pool2d, max_pool2d_reference, BatchNorm, Conv2d, Conv2dParams, Epilogue, Pool2dParams,
 };
@@ -28,16 +30,54 @@ const STEM_POOL: Pool2dParams = Pool2dParams::new(3, 2, 1);
 #[derive(Debug)]
 enum Block {
     Basic {
-        conv1: Conv2d,
-        conv2: Conv2d,
-        downsample: Option<Conv2d>,
+        conv1: NormConv,
+        conv2: NormConv,
+        downsample: Option<NormConv>,
     },
     Bottleneck {
-        conv1: Conv2d,
-        conv2: Conv2d,
-        conv3: Conv2d,
-        downsample: Option<Conv2d>,
+        conv1: NormConv,
+        conv2: NormConv,
+        conv3: NormConv,
+        downsample: Option<NormConv>,
     },
+}
+
+/// A trunk convolution with its BatchNorm: folded into the weights (running statistics), or kept
+/// apart to normalise each image with its own statistics.
+#[derive(Debug)]
+struct NormConv {
+    conv: Conv2d,
+    image_bn: Option<Box<BatchNorm>>,
+}
+
+impl NormConv {
+    fn output_shape(&self, input: Nhwc) -> Result<Nhwc, ShapeError> {
+        self.conv.output_shape(input)
+    }
+    fn params(&self) -> &Conv2dParams {
+        self.conv.params()
+    }
+    fn forward(
+        &self,
+        x: TensorView<'_>,
+        mut y: TensorViewMut<'_>,
+        e: Epilogue<'_>,
+        par: Par,
+        reference: bool,
+    ) -> Result<(), ShapeError> {
+        match (&self.image_bn, reference) {
+            (None, false) => self.conv.forward(x, y, e, par),
+            (None, true) => self.conv.forward_reference(x, y, e),
+            (Some(bn), false) => {
+                self.conv.forward(x, y.rb_mut(), Epilogue::NONE, par)?;
+                bn.apply_image_stats(y, e)
+            }
+            (Some(bn), true) => {
+                self.conv.forward_reference(x, y.rb_mut(), Epilogue::NONE)?;
+                bn.apply_image_stats_reference(y, e)
+            }
+        }
+    }
 }
 
 /// One conv of the trunk as torchvision names it: `{prefix}{conv}.weight` and the BN `{prefix}{bn}.*`.
@@ -129,7 +169,7 @@ fn oihw(p: &Conv2dParams) -> Vec<usize> {
 #[derive(Debug)]
 pub struct Trunk {
     config: TrunkConfig,
-    stem: Conv2d,
+    stem: NormConv,
     blocks: Vec<Block>,
     /// Reused activation buffers (four per forward pass), so repeated calls do not page-fault.
     buffers: Mutex<Vec<Vec<f32>>>,
@@ -143,7 +183,8 @@ impl Trunk {
         weights: &mut Weights,
         prefix: &str,
     ) -> Result<Self, WeightsError> {
-        let mut load = |s: &ConvSpec| -> Result<Conv2d, WeightsError> {
+        let image_stats = config.batch_norm == BatchNormStats::Image;
+        let mut load = |s: &ConvSpec| -> Result<NormConv, WeightsError> {
             let c = s.params.out_channels;
             let w = weights.take(&format!("{prefix}{}.weight", s.conv), &oihw(&s.params))?;
             let bn_name = |f: &str| format!("{prefix}{}.{f}", s.bn);
@@ -160,9 +201,15 @@ impl Trunk {
                     reason: format!("holds {v}; variances must be non-negative"),
                 });
             }
-            Conv2d::new(s.params, &w, None, Some(&bn)).map_err(|e| WeightsError::Invalid {
-                name: format!("{prefix}{}.weight", s.conv),
-                reason: e.to_string(),
+            let folded = (!image_stats).then_some(&bn);
+            let conv =
+                Conv2d::new(s.params, &w, None, folded).map_err(|e| WeightsError::Invalid {
+                    name: format!("{prefix}{}.weight", s.conv),
+                    reason: e.to_string(),
+                })?;
+            Ok(NormConv {
+                conv,
+                image_bn: image_stats.then(|| Box::new(bn)),
             })
         };
         let mut groups = layout(config).into_iter();
@@ -284,7 +331,7 @@ impl Trunk {
     /// Multiply-accumulates of one forward pass.
     pub fn macs(&self, input: Nhwc) -> Result<u64, ShapeError> {
         let mut total = 0;
-        let mut count = |c: &Conv2d, s: Nhwc| -> Result<Nhwc, ShapeError> {
+        let mut count = |c: &NormConv, s: Nhwc| -> Result<Nhwc, ShapeError> {
             let o = c.output_shape(s)?;
             total += c.params().macs(o);
             Ok(o)
@@ -372,12 +419,8 @@ impl Trunk {
         bufs: &mut [Vec<f32>],
         reference: bool,
     ) -> Result<(), ShapeError> {
-        let conv = |c: &Conv2d, x: TensorView<'_>, y: TensorViewMut<'_>, e: Epilogue<'_>| {
-            if reference {
-                c.forward_reference(x, y, e)
-            } else {
-                c.forward(x, y, e, par)
-            }
+        let conv = |c: &NormConv, x: TensorView<'_>, y: TensorViewMut<'_>, e: Epilogue<'_>| {
+            c.forward(x, y, e, par, reference)
         };
         let [a, b, c, d] = bufs else {
             unreachable!("four buffers")
@@ -446,12 +489,12 @@ impl Trunk {
 
 /// The block's shortcut: the input itself, or its 1×1 downsample written into `d`.
 fn shortcut<'a>(
-    downsample: &Option<Conv2d>,
+    downsample: &Option<NormConv>,
     a: &'a [f32],
     x: Nhwc,
     d: &'a mut Vec<f32>,
     s: Nhwc,
-    conv: &impl Fn(&Conv2d, TensorView<'_>, TensorViewMut<'_>, Epilogue<'_>) -> Result<(), ShapeError>,
+    conv: &impl Fn(&NormConv, TensorView<'_>, TensorViewMut<'_>, Epilogue<'_>) -> Result<(), ShapeError>,
 ) -> Result<TensorView<'a>, ShapeError> {
     match downsample {
         Some(ds) => {

@@ -180,6 +180,63 @@ fn random_bn(r: &mut rand_chacha::ChaCha8Rng, c: usize) -> BatchNorm {
 }
 
 #[test]
+fn batch_norm_with_each_images_statistics_matches_its_reference() {
+    for (i, shape) in [
+        Nhwc::new(1, 9, 11, 5),
+        Nhwc::new(3, 4, 7, 17),
+        Nhwc::new(2, 1, 1, 3),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut r = rng(60 + i as u64);
+        let bn = random_bn(&mut r, shape.c);
+        // An offset and scale per sample, as different images give.
+        let mut x = random_tensor(&mut r, shape);
+        let per = shape.h * shape.w * shape.c;
+        for (n, chunk) in x.data_mut().chunks_exact_mut(per).enumerate() {
+            chunk
+                .iter_mut()
+                .for_each(|v| *v = *v * (1.0 + n as f32) + 2.0 * n as f32);
+        }
+        let res = random_tensor(&mut r, shape);
+        for epilogue in [Epilogue::NONE, Epilogue::residual_relu(res.view())] {
+            let mut want = x.clone();
+            bn.apply_image_stats_reference(want.view_mut(), epilogue)
+                .unwrap();
+            let mut got = x.clone();
+            bn.apply_image_stats(got.view_mut(), epilogue).unwrap();
+            let e = max_rel_err(got.data(), want.data());
+            assert!(e < 1e-5, "{shape}: rel err {e}");
+        }
+        // Without the epilogue each sample's channel has mean β and spread |γ| (unless one pixel).
+        let mut y = x.clone();
+        bn.apply_image_stats(y.view_mut(), Epilogue::NONE).unwrap();
+        if shape.h * shape.w > 1 {
+            for n in 0..shape.n {
+                let vals: Vec<f32> = y.data()[n * per..(n + 1) * per]
+                    .iter()
+                    .skip(2)
+                    .step_by(shape.c)
+                    .copied()
+                    .collect();
+                let mean = vals.iter().sum::<f32>() / vals.len() as f32;
+                assert!(
+                    (mean - bn.bias[2]).abs() < 1e-4,
+                    "{shape} sample {n}: mean {mean}"
+                );
+            }
+        }
+    }
+    let bn = random_bn(&mut rng(70), 4);
+    let mut x = Tensor::zeros(Nhwc::new(1, 2, 2, 3));
+    let e = bn
+        .apply_image_stats(x.view_mut(), Epilogue::NONE)
+        .unwrap_err();
+    assert!(e.to_string().contains("weight"), "{e}");
+}
+
+#[test]
 fn batch_norm_fold_matches_conv_then_bn() {
     for (i, p) in [
         Conv2dParams::new(5, 7, 3).padding(1),

@@ -2,9 +2,9 @@
 
 mod common;
 use common::*;
-use sketchgrasp_model::config::TrunkConfig;
+use sketchgrasp_model::config::{BatchNormStats, TrunkConfig};
 use sketchgrasp_model::ops::par_threads;
-use sketchgrasp_model::{save_named, Nhwc, Trunk, Weights, WeightsError};
+use sketchgrasp_model::{save_named, Nhwc, Tensor, Trunk, Weights, WeightsError};
 
 #[test]
 fn resnet50_has_1024_channels_at_stride_16() {
@@ -89,6 +89,7 @@ fn bottleneck_fast_matches_reference() {
         layers: [2, 1, 2],
         base_width: 8,
         output_stride: 16,
+        batch_norm: Default::default(),
     };
     fast_matches_reference(config, Nhwc::new(1, 35, 50, 3), 4);
 }
@@ -169,6 +170,7 @@ fn stride_8_dilates_layer3_and_keeps_the_weights() {
         layers: [1, 1, 2],
         base_width: 8,
         output_stride: 8,
+        batch_norm: Default::default(),
     };
     fast_matches_reference(bottleneck, Nhwc::new(1, 35, 50, 3), 6);
 }
@@ -194,4 +196,57 @@ fn stride_4_dilates_layer2_by_2_and_layer3_by_4() {
     assert_eq!(g(2, 0), (1, 2, 4));
     assert_eq!(g(2, 1), (1, 4, 4));
     fast_matches_reference(s4, Nhwc::new(1, 48, 64, 3), 7);
+}
+
+fn image_stats(config: TrunkConfig) -> TrunkConfig {
+    TrunkConfig {
+        batch_norm: BatchNormStats::Image,
+        ..config
+    }
+}
+
+#[test]
+fn image_statistics_batch_norm_fast_matches_reference() {
+    let s8 = TrunkConfig {
+        output_stride: 8,
+        ..TrunkConfig::resnet18(8)
+    };
+    fast_matches_reference(image_stats(s8), Nhwc::new(2, 48, 64, 3), 7);
+    let bottleneck = TrunkConfig {
+        block: sketchgrasp_model::config::BlockKind::Bottleneck,
+        layers: [1, 1, 2],
+        base_width: 8,
+        output_stride: 16,
+        batch_norm: BatchNormStats::Image,
+    };
+    fast_matches_reference(bottleneck, Nhwc::new(1, 35, 50, 3), 8);
+}
+
+#[test]
+fn image_statistics_make_each_image_its_own_reference() {
+    let cfg = image_stats(TrunkConfig::resnet18(8));
+    let t = Trunk::random(&cfg, 3);
+    let x = random_tensor(&mut rng(3), Nhwc::new(1, 48, 64, 3));
+    let y = t.forward(x.view(), par_threads(1)).unwrap();
+    // The convolutions have no bias, so a brighter-contrast image (the input scaled) normalises
+    // to the same features; with the running statistics it does not.
+    let mut x3 = x.clone();
+    x3.data_mut().iter_mut().for_each(|v| *v *= 3.0);
+    let y3 = t.forward(x3.view(), par_threads(1)).unwrap();
+    assert!(max_rel_err(y3.data(), y.data()) < 1e-4);
+    let running = Trunk::random(&TrunkConfig::resnet18(8), 3);
+    let (r, r3) = (
+        running.forward(x.view(), par_threads(1)).unwrap(),
+        running.forward(x3.view(), par_threads(1)).unwrap(),
+    );
+    assert!(max_rel_err(r3.data(), r.data()) > 0.1);
+    assert!(max_rel_err(r.data(), y.data()) > 0.1, "the two modes agree");
+    // In a batch, each image is normalised alone.
+    let other = random_tensor(&mut rng(4), Nhwc::new(1, 48, 64, 3));
+    let mut both = x.data().to_vec();
+    both.extend(other.data().iter().map(|v| 5.0 * v - 1.0));
+    let both = Tensor::from_vec(Nhwc::new(2, 48, 64, 3), both).unwrap();
+    let yb = t.forward(both.view(), par_threads(2)).unwrap();
+    let half = y.data().len();
+    assert!(max_rel_err(&yb.data()[..half], y.data()) < 1e-4);
 }

@@ -79,6 +79,10 @@ pub struct Args {
     /// negatives for the sketch grounding).
     #[arg(long)]
     other_negatives: bool,
+    /// Box IoU from which a sampled ROI is foreground for the ROI head (the paper's 0.5); a
+    /// higher one keeps only well-placed ROIs as grasps, so the score favours them.
+    #[arg(long, default_value_t = 0.5)]
+    roi_fg_iou: f32,
     /// Objects per training scene, `MIN-MAX` (synthetic data only; the world's default is 1-6,
     /// and evaluation scenes keep it). More objects give each query more distractors.
     #[arg(long, value_parser = parse_object_range)]
@@ -150,6 +154,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "--pretrain-sketch-margin must lie in [0, 1), got {}",
             args.pretrain_sketch_margin
         );
+    }
+    if !(args.roi_fg_iou > 0.0 && args.roi_fg_iou < 1.0) {
+        bail!("--roi-fg-iou must lie in (0, 1), got {}", args.roi_fg_iou);
     }
     if !(args.lr_gamma.is_finite() && args.lr_gamma > 0.0) {
         bail!(
@@ -230,6 +237,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         sketch_pretrain_margin: args.pretrain_sketch_margin,
         trunk_pretrain_steps: args.pretrain_trunk,
         roi_other_negatives: args.other_negatives,
+        roi_fg_iou: args.roi_fg_iou,
         aux_seg_weight: args.aux_seg,
         keep_checkpoints: args.keep_checkpoints,
         ..TrainConfig::default()

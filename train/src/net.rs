@@ -12,12 +12,25 @@
 use crate::error::{Result, TrainError};
 use crate::graph::SketchGraph;
 use candle_core::{DType, Device, IndexOp, Tensor, Var, D};
-use sketchgrasp_model::config::{BlockKind, ModelConfig, RoiHeadKind, SketchEncoderKind};
+use sketchgrasp_model::config::{
+    BatchNormStats, BlockKind, ModelConfig, RoiHeadKind, SketchEncoderKind,
+};
 use std::cell::RefCell;
 use std::collections::BTreeMap;
 
 pub const BN_EPS: f64 = 1e-5;
 pub const BN_MOMENTUM: f64 = 0.1;
+
+/// Which statistics a BatchNorm call normalises with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum BnStats {
+    /// The batch's, updating the running averages (training).
+    Train,
+    /// The batch's, leaving the running averages alone (evaluation with `batch_norm = "image"`).
+    Batch,
+    /// The running averages (evaluation).
+    Running,
+}
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
@@ -339,6 +352,42 @@ impl Network {
 
     /// BatchNorm over all dimensions but 1 (channels) of a rank-2 or rank-4 tensor.
     fn bn(&self, x: &Tensor, name: &str, train: bool) -> Result<Tensor> {
+        self.bn_with(
+            x,
+            name,
+            if train {
+                BnStats::Train
+            } else {
+                BnStats::Running
+            },
+        )
+    }
+
+    /// The trunk's BatchNorm: in evaluation, the statistics `trunk.batch_norm` names.
+    fn trunk_bn(&self, x: &Tensor, name: &str, train: bool) -> Result<Tensor> {
+        let stats = match (train, self.config.trunk.batch_norm) {
+            (true, _) => BnStats::Train,
+            (false, BatchNormStats::Running) => BnStats::Running,
+            (false, BatchNormStats::Image) => BnStats::Batch,
+        };
+        self.bn_with(x, name, stats)
+    }
+
+    fn bn_with(&self, x: &Tensor, name: &str, stats: BnStats) -> Result<Tensor> {
+        if stats == BnStats::Batch {
+            // Each image with its own statistics over its pixels (the runtime's `image` mode).
+            let c = x.dims4()?.1;
+            let gamma = self.w(&format!("{name}.weight"))?.reshape((1, c, 1, 1))?;
+            let beta = self.w(&format!("{name}.bias"))?.reshape((1, c, 1, 1))?;
+            let mean = x.mean_keepdim(3)?.mean_keepdim(2)?;
+            let d = x.broadcast_sub(&mean)?;
+            let var = d.sqr()?.mean_keepdim(3)?.mean_keepdim(2)?;
+            let inv = (var + BN_EPS)?.sqrt()?.recip()?;
+            return Ok(d
+                .broadcast_mul(&inv)?
+                .broadcast_mul(&gamma)?
+                .broadcast_add(&beta)?);
+        }
         let c = x.dim(1)?;
         let shape: Vec<usize> = if x.rank() == 4 {
             vec![1, c, 1, 1]
@@ -349,7 +398,7 @@ impl Network {
             .w(&format!("{name}.weight"))?
             .reshape(shape.as_slice())?;
         let beta = self.w(&format!("{name}.bias"))?.reshape(shape.as_slice())?;
-        let (mean, var) = if train {
+        let (mean, var) = if stats == BnStats::Train {
             let n = x.elem_count() / c;
             let xt = x.transpose(0, 1)?.contiguous()?.reshape((c, n))?;
             let mean = xt.mean_keepdim(1)?;
@@ -442,13 +491,13 @@ impl Network {
             )));
         }
         let x = self.conv(x, "conv1", 2, 3)?;
-        let x = self.bn(&x, "bn1", train)?.relu()?;
+        let x = self.trunk_bn(&x, "bn1", train)?.relu()?;
         let mut x = max_pool_3x3_s2(&x)?;
         for blk in &self.blocks {
             let p = &blk.prefix;
             let identity = if blk.downsample {
                 let d = self.conv(&x, &format!("{p}.downsample.0"), blk.stride, 0)?;
-                self.bn(&d, &format!("{p}.downsample.1"), train)?
+                self.trunk_bn(&d, &format!("{p}.downsample.1"), train)?
             } else {
                 x.clone()
             };
@@ -456,18 +505,18 @@ impl Network {
                 BlockKind::Basic => {
                     let y =
                         self.conv3x3(&x, &format!("{p}.conv1"), blk.stride, blk.first_dilation)?;
-                    let y = self.bn(&y, &format!("{p}.bn1"), train)?.relu()?;
+                    let y = self.trunk_bn(&y, &format!("{p}.bn1"), train)?.relu()?;
                     let y = self.conv3x3(&y, &format!("{p}.conv2"), 1, blk.later_dilation)?;
-                    self.bn(&y, &format!("{p}.bn2"), train)?
+                    self.trunk_bn(&y, &format!("{p}.bn2"), train)?
                 }
                 BlockKind::Bottleneck => {
                     let y = self.conv(&x, &format!("{p}.conv1"), 1, 0)?;
-                    let y = self.bn(&y, &format!("{p}.bn1"), train)?.relu()?;
+                    let y = self.trunk_bn(&y, &format!("{p}.bn1"), train)?.relu()?;
                     let y =
                         self.conv3x3(&y, &format!("{p}.conv2"), blk.stride, blk.first_dilation)?;
-                    let y = self.bn(&y, &format!("{p}.bn2"), train)?.relu()?;
+                    let y = self.trunk_bn(&y, &format!("{p}.bn2"), train)?.relu()?;
                     let y = self.conv(&y, &format!("{p}.conv3"), 1, 0)?;
-                    self.bn(&y, &format!("{p}.bn3"), train)?
+                    self.trunk_bn(&y, &format!("{p}.bn3"), train)?
                 }
             };
             x = (y + identity)?.relu()?;

@@ -228,6 +228,22 @@ mod tests {
     }
 
     #[test]
+    fn a_higher_foreground_iou_makes_a_loosely_placed_roi_background() {
+        let gts = vec![[10.0, 10.0, 50.0, 20.0]];
+        // Shifted 8 px along the box: IoU 32/48 = 0.667.
+        let props = vec![[18.0, 10.0, 58.0, 20.0]];
+        assert!((iou(&props[0], &gts[0]) - 2.0 / 3.0).abs() < 1e-5);
+        let label = |fg_iou: f32| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+            let t = roi_targets(&props, &[], &gts, &[5], 8, 0.5, fg_iou, &[1.0; 4], &mut rng);
+            let row = t.rois.iter().position(|r| r == &props[0]).expect("sampled");
+            t.classes[row]
+        };
+        assert_eq!(label(0.5), 5);
+        assert_eq!(label(0.7), 0);
+    }
+
+    #[test]
     fn other_objects_grasps_are_kept_as_background() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let gts = vec![[10.0, 10.0, 50.0, 20.0]];

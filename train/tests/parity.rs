@@ -2,7 +2,7 @@
 //! agree on Fc, Fs, the RPN outputs and the final grasps, within 1e-4 relative.
 
 use candle_core::Tensor;
-use sketchgrasp_model::config::{ModelConfig, RoiDecode, TrunkConfig};
+use sketchgrasp_model::config::{BatchNormStats, ModelConfig, RoiDecode, TrunkConfig};
 use sketchgrasp_sketch::{preprocess, PreprocessConfig, Sketch, Stroke};
 use sketchgrasp_train::net::Network;
 use sketchgrasp_train::{infer, trainer, world_data};
@@ -27,7 +27,7 @@ fn small_config() -> ModelConfig {
 
 /// Seeded random weights with non-trivial BatchNorm (random γ, β and running statistics), so
 /// every residual branch and every fold is exercised.
-fn randomised(net: &Network) {
+fn randomised(net: &Network, head_scale: f32) {
     let mut state = 12345u64;
     let mut next = move || {
         state = state
@@ -46,9 +46,10 @@ fn randomised(net: &Network) {
                 .map(|_| 0.2 * next() + if name.ends_with(".weight") { 1.0 } else { 0.0 })
                 .collect()
         } else if name.starts_with("rpn.") || name.starts_with("roi_head.") {
-            // The default head init (std 0.01) leaves scores nearly tied; spread them.
+            // The default head init (std 0.01) leaves scores nearly tied; spread them (less on
+            // a per-image normalised Fc, whose larger values would saturate the head).
             let t: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
-            t.iter().map(|x| x * 10.0 + 0.05 * next()).collect()
+            t.iter().map(|x| x * head_scale + 0.05 * next()).collect()
         } else {
             t.flatten_all().unwrap().to_vec1().unwrap()
         };
@@ -87,16 +88,30 @@ fn candle_and_runtime_agree_at_stride_4() {
     agree_on(RoiDecode::BestClass, 4);
 }
 
+#[test]
+fn candle_and_runtime_agree_with_each_images_batch_norm_statistics() {
+    agree_with(RoiDecode::BestClass, 8, BatchNormStats::Image);
+}
+
 fn agree(decode: RoiDecode) {
     agree_on(decode, 16);
 }
 
 fn agree_on(decode: RoiDecode, output_stride: usize) {
+    agree_with(decode, output_stride, BatchNormStats::Running);
+}
+
+fn agree_with(decode: RoiDecode, output_stride: usize, batch_norm: BatchNormStats) {
     let mut cfg = small_config();
     cfg.roi_head.decode = decode;
     cfg.trunk.output_stride = output_stride;
+    cfg.trunk.batch_norm = batch_norm;
     let net = Network::new(&cfg, 7).unwrap();
-    randomised(&net);
+    let head_scale = match batch_norm {
+        BatchNormStats::Running => 10.0,
+        BatchNormStats::Image => 1.0,
+    };
+    randomised(&net, head_scale);
     let dir = tempfile::tempdir().unwrap();
     trainer::export_model(&net, dir.path()).unwrap();
     let runtime = sketchgrasp_detector::Network::load(dir.path()).unwrap();

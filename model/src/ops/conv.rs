@@ -162,6 +162,114 @@ impl BatchNorm {
     }
 }
 
+impl BatchNorm {
+    fn check_image_stats(&self, t: Nhwc, e: &Epilogue<'_>) -> Result<(), ShapeError> {
+        self.check(t.c, "batch_norm (image statistics)")?;
+        if let Some(r) = e.residual {
+            if r.shape() != t {
+                return Err(ShapeError::mismatch(
+                    "batch_norm (image statistics)",
+                    "residual shape",
+                    t,
+                    r.shape(),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Normalises each sample of an NHWC tensor in place with its own per-channel mean and
+    /// (biased) variance over its pixels, then `γ`, `β`; then the epilogue's residual and ReLU.
+    /// The running statistics are not used.
+    pub fn apply_image_stats(
+        &self,
+        mut t: TensorViewMut<'_>,
+        epilogue: Epilogue<'_>,
+    ) -> Result<(), ShapeError> {
+        let s = t.shape();
+        self.check_image_stats(s, &epilogue)?;
+        let (c, per) = (s.c, s.h * s.w * s.c);
+        if per == 0 {
+            return Ok(());
+        }
+        let pixels = (s.h * s.w) as f64;
+        for (n, x) in t.data_mut().chunks_exact_mut(per).enumerate() {
+            let mut mean = vec![0.0f64; c];
+            for px in x.chunks_exact(c) {
+                for (m, &v) in mean.iter_mut().zip(px) {
+                    *m += v as f64;
+                }
+            }
+            mean.iter_mut().for_each(|m| *m /= pixels);
+            let mut var = vec![0.0f64; c];
+            for px in x.chunks_exact(c) {
+                for ((s2, &v), &m) in var.iter_mut().zip(px).zip(&mean) {
+                    let d = v as f64 - m;
+                    *s2 += d * d;
+                }
+            }
+            let mut scale = vec![0.0f32; c];
+            let mut shift = vec![0.0f32; c];
+            for ch in 0..c {
+                let sc = self.weight[ch] as f64 / (var[ch] / pixels + self.eps as f64).sqrt();
+                scale[ch] = sc as f32;
+                shift[ch] = (self.bias[ch] as f64 - mean[ch] * sc) as f32;
+            }
+            let residual = epilogue.residual.map(|r| &r.data()[n * per..(n + 1) * per]);
+            for (i, px) in x.chunks_exact_mut(c).enumerate() {
+                for (ch, v) in px.iter_mut().enumerate() {
+                    let mut y = *v * scale[ch] + shift[ch];
+                    if let Some(r) = residual {
+                        y += r[i * c + ch];
+                    }
+                    *v = if epilogue.relu { y.max(0.0) } else { y };
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Reference for [`BatchNorm::apply_image_stats`]: each sample and channel on its own, in f64.
+    pub fn apply_image_stats_reference(
+        &self,
+        mut t: TensorViewMut<'_>,
+        epilogue: Epilogue<'_>,
+    ) -> Result<(), ShapeError> {
+        let s = t.shape();
+        self.check_image_stats(s, &epilogue)?;
+        let at = |n: usize, y: usize, x: usize, ch: usize| ((n * s.h + y) * s.w + x) * s.c + ch;
+        let data = t.data_mut();
+        for n in 0..s.n {
+            for ch in 0..s.c {
+                let idx: Vec<usize> = (0..s.h)
+                    .flat_map(|y| (0..s.w).map(move |x| (y, x)))
+                    .map(|(y, x)| at(n, y, x, ch))
+                    .collect();
+                let count = idx.len() as f64;
+                let mean = idx.iter().map(|&i| data[i] as f64).sum::<f64>() / count;
+                let var = idx
+                    .iter()
+                    .map(|&i| (data[i] as f64 - mean).powi(2))
+                    .sum::<f64>()
+                    / count;
+                for &i in &idx {
+                    let mut y = (data[i] as f64 - mean) / (var + self.eps as f64).sqrt()
+                        * self.weight[ch] as f64
+                        + self.bias[ch] as f64;
+                    if let Some(r) = epilogue.residual {
+                        y += r.data()[i] as f64;
+                    }
+                    if epilogue.relu {
+                        y = y.max(0.0);
+                    }
+                    data[i] = y as f32;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What happens to a convolution's accumulator before it is stored (after the bias).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Epilogue<'a> {
