@@ -20,19 +20,20 @@ use std::collections::BTreeMap;
 
 pub const BN_EPS: f64 = 1e-5;
 pub const BN_MOMENTUM: f64 = 0.1;
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// Which statistics a BatchNorm call normalises with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum BnStats {
     /// The batch's, updating the running averages (training).
     Train,
-    /// The batch's, leaving the running averages alone (evaluation with `batch_norm = "image"`).
-    Batch,
+    /// Each image's own, leaving the running averages alone (evaluation with
+    /// `batch_norm = "image"`).
+    Image,
     /// The running averages (evaluation).
     Running,
 }
-pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// Trainable parameters and BatchNorm running statistics, by safetensors name.
 pub struct Params {
@@ -368,13 +369,13 @@ impl Network {
         let stats = match (train, self.config.trunk.batch_norm) {
             (true, _) => BnStats::Train,
             (false, BatchNormStats::Running) => BnStats::Running,
-            (false, BatchNormStats::Image) => BnStats::Batch,
+            (false, BatchNormStats::Image) => BnStats::Image,
         };
         self.bn_with(x, name, stats)
     }
 
     fn bn_with(&self, x: &Tensor, name: &str, stats: BnStats) -> Result<Tensor> {
-        if stats == BnStats::Batch {
+        if stats == BnStats::Image {
             // Each image with its own statistics over its pixels (the runtime's `image` mode).
             let c = x.dims4()?.1;
             let gamma = self.w(&format!("{name}.weight"))?.reshape((1, c, 1, 1))?;
