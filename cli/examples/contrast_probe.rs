@@ -70,7 +70,7 @@ fn main() -> anyhow::Result<()> {
         if cached.as_ref().is_none_or(|c| c.0 != q.image_id) {
             let img = image::open(&q.image_path)?.to_rgb8();
             let (w, h) = (img.width() as usize, img.height() as usize);
-            let (fc, seen) = net.encode_frame(img.as_raw(), w, h)?;
+            let (fc, seen) = net.encode_frame_single(img.as_raw(), w, h)?;
             cached = Some((q.image_id.to_string(), fc, seen, (w, h)));
         }
         let (_, fc, seen, frame) = cached.as_ref().unwrap();

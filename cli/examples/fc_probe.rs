@@ -26,7 +26,7 @@ fn main() -> anyhow::Result<()> {
     let mut grid = (0, 0);
     for s in 0..scenes {
         let scene = sketchgrasp_world::Scene::generate(&cfg, seed + s)?;
-        let (fc, _) = net.encode_frame(&scene.rgb, w, h)?;
+        let (fc, _) = net.encode_frame_single(&scene.rgb, w, h)?;
         let shape = fc.shape();
         let stride = w / shape.w;
         grid = (shape.h, shape.w);

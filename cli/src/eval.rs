@@ -35,9 +35,13 @@ pub struct Args {
     /// RPN and ROI outputs are averaged (they must share the input size, stride and anchors).
     #[arg(long, conflicts_with_all = ["predictions", "baseline"])]
     weights: Vec<PathBuf>,
-    /// Also run every model on the mirrored frame and average the two views (test-time flip).
-    #[arg(long, requires = "weights")]
+    /// Run every model on the mirrored frame too and average the two views (test-time flip),
+    /// whatever its `inference.mirror` says.
+    #[arg(long, requires = "weights", conflicts_with = "no_mirror")]
     mirror: bool,
+    /// Run every model on the frame alone, whatever its `inference.mirror` says.
+    #[arg(long, requires = "weights")]
+    no_mirror: bool,
     /// Score predictions made elsewhere (JSON, see the module docs of sketchgrasp_world::eval).
     #[arg(long, conflicts_with = "baseline")]
     predictions: Option<PathBuf>,
@@ -87,18 +91,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let (m, r) = set.evaluate(set.sketch_agnostic(0))?;
         ("sketch-agnostic".to_string(), m, r)
     } else if !a.weights.is_empty() {
-        let (metrics, results, predictions) = evaluate_model(&set, &a.weights, a.mirror, a.top_k)?;
+        let mirror = match (a.mirror, a.no_mirror) {
+            (true, _) => Some(true),
+            (_, true) => Some(false),
+            _ => None,
+        };
+        let (name, metrics, results, predictions) =
+            evaluate_model(&set, &a.weights, mirror, a.top_k)?;
         if let Some(out) = &a.save_predictions {
             std::fs::write(out, predictions_json(&predictions).to_string())
                 .with_context(|| format!("writing {}", out.display()))?;
         }
-        let names: Vec<String> = a.weights.iter().map(|d| d.display().to_string()).collect();
-        let mirror = if a.mirror { " with its mirror" } else { "" };
-        (
-            format!("model {}{mirror}", names.join(" + ")),
-            metrics,
-            results,
-        )
+        (name, metrics, results)
     } else {
         bail!(
             "choose a predictor: --weights DIR, --predictions FILE or --baseline sketch-agnostic"
@@ -116,12 +120,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
 /// One query's grasps: (image id, asked category, grasps in the image's pixels).
 type QueryGrasps = (String, Category, Vec<Grasp>);
 
+/// A model (or an ensemble) on every query: its name in the table, its figures, each query's
+/// result and grasps. `mirror` overrides the models' `inference.mirror`.
 fn evaluate_model(
     set: &EvalSet,
     dirs: &[PathBuf],
-    mirror: bool,
+    mirror: Option<bool>,
     top_k: usize,
-) -> anyhow::Result<(Metrics, Vec<QueryResult>, Vec<QueryGrasps>)> {
+) -> anyhow::Result<(String, Metrics, Vec<QueryResult>, Vec<QueryGrasps>)> {
     use sketchgrasp_detector::ensemble::{detect_views, mirror_rgb8, View};
     use sketchgrasp_detector::Network;
     use sketchgrasp_sketch::{Sketch, Stroke};
@@ -131,11 +137,24 @@ fn evaluate_model(
             Network::load(dir).with_context(|| format!("loading the model in {}", dir.display()))
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let mirrored: Vec<bool> = nets
+        .iter()
+        .map(|n| mirror.unwrap_or(n.config().inference.mirror))
+        .collect();
+    let name = dirs
+        .iter()
+        .zip(&mirrored)
+        .map(|(d, &m)| {
+            let view = if m { " with its mirror" } else { "" };
+            format!("{}{view}", d.display())
+        })
+        .collect::<Vec<_>>()
+        .join(" + ");
     // Queries come image by image: encode each image once per view (model, mirrored or not).
     // With the size the network saw and the image's: it runs at its input width (grasps are
     // mapped back to the image's pixels).
     type Encoded = (
-        Vec<(sketchgrasp_model::Tensor, bool)>,
+        Vec<(usize, sketchgrasp_model::Tensor, bool)>,
         (usize, usize),
         (usize, usize),
     );
@@ -153,25 +172,30 @@ fn evaluate_model(
                 .with_context(|| format!("reading {}", q.image_path.display()))?
                 .to_rgb8();
             let (w, h) = (img.width() as usize, img.height() as usize);
-            let mirrored = mirror.then(|| mirror_rgb8(img.as_raw(), w, h));
+            let flipped = mirrored
+                .contains(&true)
+                .then(|| mirror_rgb8(img.as_raw(), w, h));
             let mut fcs = Vec::new();
             let mut seen = (w, h);
-            for net in &nets {
-                let frames = std::iter::once((img.as_raw().as_slice(), false))
-                    .chain(mirrored.as_deref().map(|m| (m, true)));
+            for (i, net) in nets.iter().enumerate() {
+                let frames = std::iter::once((img.as_raw().as_slice(), false)).chain(
+                    flipped
+                        .as_deref()
+                        .filter(|_| mirrored[i])
+                        .map(|m| (m, true)),
+                );
                 for (rgb, is_mirror) in frames {
                     let (fc, s) = net
-                        .encode_frame(rgb, w, h)
+                        .encode_frame_single(rgb, w, h)
                         .with_context(|| format!("encoding {}", q.image_path.display()))?;
                     seen = s;
-                    fcs.push((fc, is_mirror));
+                    fcs.push((i, fc, is_mirror));
                 }
             }
             cached = Some((q.image_id.to_string(), (fcs, seen, (w, h))));
         }
         let (fcs, seen, frame) = &cached.as_ref().expect("set above").1;
         let sketch = Sketch::new(q.sketch.iter().map(|s| Stroke::new(s.clone())).collect());
-        let views_per_net = 1 + mirror as usize;
         let mut queries_folded = Vec::new();
         for net in &nets {
             let fs = net
@@ -181,18 +205,17 @@ fn evaluate_model(
         }
         let views: Vec<View> = fcs
             .iter()
-            .enumerate()
-            .map(|(i, (fc, is_mirror))| View {
-                head: nets[i / views_per_net].head(),
+            .map(|(i, fc, is_mirror)| View {
+                head: nets[*i].head(),
                 fc: fc.view(),
-                query: &queries_folded[i / views_per_net],
+                query: &queries_folded[*i],
                 mirrored: *is_mirror,
             })
             .collect();
         // One plain view: the network's own detect, so single-model figures stay bit-for-bit
         // those of earlier builds (the fused path rounds through ln p).
         let detected = if views.len() == 1 {
-            nets[0].detect(fcs[0].0.view(), &queries_folded[0], top_k)?
+            nets[0].detect(fcs[0].1.view(), &queries_folded[0], top_k)?
         } else {
             detect_views(&views, top_k)?
         };
@@ -218,7 +241,7 @@ fn evaluate_model(
     );
     misses.print(queries);
     grounding.print();
-    Ok((m, results, predictions))
+    Ok((format!("model {name}"), m, results, predictions))
 }
 
 /// The predictions file `--predictions` reads (`sketchgrasp_world::eval::parse_predictions`).
@@ -395,6 +418,7 @@ mod tests {
             image_set: "test".into(),
             weights: Vec::new(),
             mirror: false,
+            no_mirror: false,
             predictions: None,
             baseline: None,
             json: None,
@@ -449,7 +473,7 @@ mod tests {
     }
 
     #[test]
-    fn a_model_twice_scores_as_the_model_and_its_mirror_runs() {
+    fn a_model_twice_scores_as_the_model_and_the_shipped_config_runs_its_mirror() {
         let dir = tempfile::tempdir().unwrap();
         let data = dir.path().join("data");
         let cfg = DatasetConfig {
@@ -467,16 +491,26 @@ mod tests {
             run(Args {
                 weights: vec![model.clone(); copies],
                 mirror,
+                no_mirror: !mirror,
                 json: Some(out.clone()),
                 ..args(&data)
             })
             .unwrap();
         }
+        // The shipped model.toml asks for the mirrored view, so by default eval runs it.
+        let auto = dir.path().join("auto.json");
+        run(Args {
+            weights: vec![model.clone()],
+            json: Some(auto.clone()),
+            ..args(&data)
+        })
+        .unwrap();
         let read = |p: &std::path::Path| -> serde_json::Value {
             serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
         };
         assert!(read(&outs[0])["R@10"].as_f64().unwrap() > 0.0);
         assert_eq!(read(&outs[0]), read(&outs[1]));
         assert!(read(&outs[2])["R@10"].as_f64().unwrap() > 0.0);
+        assert_eq!(read(&auto), read(&outs[2]));
     }
 }

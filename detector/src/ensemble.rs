@@ -328,6 +328,58 @@ mod tests {
     }
 
     #[test]
+    fn a_mirror_config_encodes_both_views_in_one_batch_and_detects_as_their_ensemble() {
+        let mut cfg = small_config();
+        cfg.inference.mirror = true;
+        let net = Network::random(&cfg, 13).unwrap();
+        let img = frame(64, 48);
+        let both = net.encode_views(&img, 64, 48).unwrap();
+        let plain = net.encode_image(&img, 64, 48).unwrap();
+        let flipped = net
+            .encode_image(&mirror_rgb8(&img, 64, 48), 64, 48)
+            .unwrap();
+        assert_eq!(both.shape().n, 2);
+        let (a, b) = both.data().split_at(plain.data().len());
+        for (got, want) in [(a, plain.data()), (b, flipped.data())] {
+            let worst = got
+                .iter()
+                .zip(want)
+                .map(|(g, w)| (g - w).abs() / (1.0 + w.abs()))
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "batched view differs by {worst}");
+        }
+        let q = net
+            .fold_query(&net.encode_sketch(&sketch()).unwrap())
+            .unwrap();
+        let views = [
+            view(&net, &plain, &q, false),
+            view(&net, &flipped, &q, true),
+        ];
+        let want = detect_views(&views, 20).unwrap();
+        assert!(!want.is_empty());
+        assert_grasps_close(&net.detect(both.view(), &q, 20).unwrap(), &want, 1e-3);
+        // The frame path follows the config; the single path gives one view whatever it says.
+        assert_eq!(net.encode_frame(&img, 64, 48).unwrap().0.shape().n, 2);
+        assert_eq!(
+            net.encode_frame_single(&img, 64, 48).unwrap().0.shape().n,
+            1
+        );
+    }
+
+    #[test]
+    fn three_views_of_fc_are_refused_by_name() {
+        let cfg = small_config();
+        let net = Network::random(&cfg, 14).unwrap();
+        let q = net
+            .fold_query(&net.encode_sketch(&sketch()).unwrap())
+            .unwrap();
+        let c = net.head().channels();
+        let fc = sketchgrasp_model::Tensor::zeros(sketchgrasp_model::Nhwc::new(3, 6, 8, c));
+        let err = net.detect(fc.view(), &q, 5).unwrap_err().to_string();
+        assert!(err.contains("inference.mirror"), "{err}");
+    }
+
+    #[test]
     fn members_of_another_anchor_layout_are_refused() {
         let cfg = small_config();
         let mut other = cfg.clone();

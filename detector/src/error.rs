@@ -16,7 +16,7 @@ pub enum DetectorError {
     },
     #[error("sketch feature Fs has {got} values, this model expects {expected}")]
     SketchFeatureLength { expected: usize, got: usize },
-    #[error("image feature Fc is {got}, this model expects [1, H, W, {channels}] with H, W ≥ 1")]
+    #[error("image feature Fc is {got}, this model expects [V, H, W, {channels}] with H, W ≥ 1 and V = 1 view, or 2 with the mirrored frame (inference.mirror)")]
     ImageFeatureShape { channels: usize, got: String },
     #[error("folded query was made for {query} channels, the detector has {model}")]
     QueryMismatch { query: usize, model: usize },

@@ -3,21 +3,27 @@
 //!
 //! | stage | call | runs in |
 //! |---|---|---|
-//! | image → Fc (`1 × H/16 × W/16 × C`, NHWC) | [`Network::encode_image`] | image-encoder |
+//! | image → Fc (`V × H/s × W/s × C`, NHWC; V views, see below) | [`Network::encode_views`] | image-encoder |
 //! | sketch → Fs (`C`) | [`Network::encode_sketch`] / [`Network::encode_graph`] | sketch-encoder |
 //! | Fs → folded query (once per sketch) | [`Network::fold_query`] | grasp-detector |
 //! | (Fc, query) → grasps | [`Network::detect`], [`Network::detect_staged`] | grasp-detector |
 //!
+//! With `inference.mirror` the trunk encodes each frame twice, as it is and mirrored left-right,
+//! in one batch of V = 2 (otherwise V = 1), and [`Network::detect`] averages the two views
+//! ([`crate::ensemble`]).
+//!
 //! A model directory holds `model.toml` ([`ModelConfig`]) and `model.safetensors` (names in
 //! `sketchgrasp_model::config`); loading takes every tensor by name and shape and fails on leftovers.
 
+use crate::ensemble::{detect_views, mirror_rgb8, View};
 use crate::error::DetectorError;
 use crate::head::{random_head_tensors, Detection, FoldedQuery, GraspHead};
 use faer::Par;
 use sketchgrasp_model::config::{ModelConfig, SketchEncoderKind};
 use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_model::{
-    normalize_imagenet_rgb8, save_named, NamedTensor, Tensor, TensorView, Trunk, Weights,
+    normalize_imagenet_rgb8, normalize_imagenet_rgb8_into, save_named, NamedTensor, Nhwc,
+    ShapeError, Tensor, TensorView, TensorViewMut, Trunk, Weights,
 };
 use sketchgrasp_sketch::{
     preprocess, GraphSketchEncoder, ImageSketchEncoder, PreprocessConfig, Sketch, StrokeGraph,
@@ -27,6 +33,9 @@ use std::path::Path;
 /// File names inside a model directory.
 pub const CONFIG_FILE: &str = "model.toml";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
+
+/// A frame resized to the network's input, and that size.
+type Fitted<'a> = (std::borrow::Cow<'a, [u8]>, (usize, usize));
 
 /// Trunk, sketch encoder and grasp head, ready for inference.
 #[derive(Debug)]
@@ -170,13 +179,20 @@ impl Network {
         &self.trunk
     }
 
-    /// Interleaved RGB8 (`height·width·3` bytes, row-major) → Fc, `1 × height/16 × width/16 × C`.
+    /// Interleaved RGB8 (`height·width·3` bytes, row-major) → Fc of that one view,
+    /// `1 × height/s × width/s × C`.
     pub fn encode_image(
         &self,
         rgb8: &[u8],
         width: usize,
         height: usize,
     ) -> Result<Tensor, DetectorError> {
+        self.check_image(rgb8, width, height)?;
+        let x = normalize_imagenet_rgb8(rgb8, height, width)?;
+        Ok(self.trunk.forward(x.view(), self.par)?)
+    }
+
+    fn check_image(&self, rgb8: &[u8], width: usize, height: usize) -> Result<(), DetectorError> {
         let stride = self.cfg.trunk.stride();
         if width == 0
             || height == 0
@@ -194,19 +210,63 @@ impl Network {
                 got: rgb8.len(),
             });
         }
-        let x = normalize_imagenet_rgb8(rgb8, height, width)?;
+        Ok(())
+    }
+
+    /// Views the trunk encodes per frame: 1, or 2 with `inference.mirror` (Fc's batch size).
+    pub fn views(&self) -> usize {
+        self.cfg.inference.views()
+    }
+
+    /// A frame at a size the trunk takes → Fc of its [`Network::views`]: the frame, then (with
+    /// `inference.mirror`) the frame mirrored left-right, `V × height/s × width/s × C`.
+    pub fn encode_views(
+        &self,
+        rgb8: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<Tensor, DetectorError> {
+        let views = self.views();
+        if views == 1 {
+            return self.encode_image(rgb8, width, height);
+        }
+        self.check_image(rgb8, width, height)?;
+        let mut x = Tensor::zeros(Nhwc::new(views, height, width, 3));
+        normalize_views_into(rgb8, x.view_mut())?;
         Ok(self.trunk.forward(x.view(), self.par)?)
     }
 
-    /// A camera frame of any size → Fc of the frame resized to the model's input width
-    /// ([`crate::resize::input_size_for`]), and the size the network saw. Map the grasps found on
-    /// it back with [`crate::resize::to_frame`].
+    /// A camera frame of any size → Fc of its views ([`Network::encode_views`]) on the frame
+    /// resized to the model's input width ([`crate::resize::input_size_for`]), and the size the
+    /// network saw. Map the grasps found on it back with [`crate::resize::to_frame`].
     pub fn encode_frame(
         &self,
         rgb8: &[u8],
         width: usize,
         height: usize,
     ) -> Result<(Tensor, (usize, usize)), DetectorError> {
+        let (rgb8, (w, h)) = self.fit(rgb8, width, height)?;
+        Ok((self.encode_views(&rgb8, w, h)?, (w, h)))
+    }
+
+    /// [`Network::encode_frame`] with one plain view whatever the config says (ensembles and
+    /// probes that build their own views).
+    pub fn encode_frame_single(
+        &self,
+        rgb8: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<(Tensor, (usize, usize)), DetectorError> {
+        let (rgb8, (w, h)) = self.fit(rgb8, width, height)?;
+        Ok((self.encode_image(&rgb8, w, h)?, (w, h)))
+    }
+
+    fn fit<'a>(
+        &self,
+        rgb8: &'a [u8],
+        width: usize,
+        height: usize,
+    ) -> Result<Fitted<'a>, DetectorError> {
         let expected = width * height * 3;
         if width == 0 || height == 0 || rgb8.len() != expected {
             return Err(DetectorError::ImageBuffer {
@@ -216,8 +276,7 @@ impl Network {
                 got: rgb8.len(),
             });
         }
-        let (rgb8, (w, h)) = crate::resize::fit_frame(&self.cfg, rgb8, width, height);
-        Ok((self.encode_image(&rgb8, w, h)?, (w, h)))
+        Ok(crate::resize::fit_frame(&self.cfg, rgb8, width, height))
     }
 
     /// Strokes → stroke graph (RDP, node cap, normalisation) → Fs.
@@ -242,13 +301,32 @@ impl Network {
     }
 
     /// Fc (borrowed, e.g. a shared-memory sample) and a folded query → top-k grasps, best first.
+    /// Fc holds one view, or with `inference.mirror` two (the frame, then the mirrored frame:
+    /// [`Network::encode_views`]), which are averaged ([`detect_views`]).
     pub fn detect(
         &self,
         fc: TensorView<'_>,
         q: &FoldedQuery,
         top_k: usize,
     ) -> Result<Vec<Grasp>, DetectorError> {
-        self.head.detect(fc, q, top_k)
+        let s = fc.shape();
+        match s.n {
+            2 if self.views() == 2 => {
+                let one = Nhwc::new(1, s.h, s.w, s.c);
+                let (plain, mirrored) = fc.data().split_at(one.len());
+                let views = [(plain, false), (mirrored, true)].map(|(data, mirrored)| {
+                    TensorView::new(data, one).map(|fc| View {
+                        head: &self.head,
+                        fc,
+                        query: q,
+                        mirrored,
+                    })
+                });
+                let [a, b] = views;
+                detect_views(&[a?, b?], top_k)
+            }
+            _ => self.head.detect(fc, q, top_k),
+        }
     }
 
     /// [`Network::detect`] keeping the RPN maps, proposals and ROI outputs.
@@ -260,4 +338,27 @@ impl Network {
     ) -> Result<Detection, DetectorError> {
         self.head.detect_staged(fc, q, top_k)
     }
+}
+
+/// The trunk's input for the views of one frame: the frame ImageNet-normalised into `out`'s first
+/// image and, when `out` holds two, the frame mirrored left-right into the second (`rgb8`: the
+/// frame, `H × W × 3` bytes for `out`'s `V × H × W × 3`).
+pub fn normalize_views_into(rgb8: &[u8], mut out: TensorViewMut<'_>) -> Result<(), ShapeError> {
+    let s = out.shape();
+    if !matches!(s.n, 1 | 2) {
+        return Err(ShapeError::Mismatch {
+            op: "normalize_views_into",
+            what: "the number of views",
+            expected: "1 or 2".into(),
+            got: s.n.to_string(),
+        });
+    }
+    let one = Nhwc::new(1, s.h, s.w, s.c);
+    let (plain, mirrored) = out.data_mut().split_at_mut(one.len());
+    normalize_imagenet_rgb8_into(rgb8, TensorViewMut::new(plain, one)?)?;
+    if s.n == 2 {
+        let flipped = mirror_rgb8(rgb8, s.w, s.h);
+        normalize_imagenet_rgb8_into(&flipped, TensorViewMut::new(mirrored, one)?)?;
+    }
+    Ok(())
 }

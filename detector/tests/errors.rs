@@ -74,8 +74,11 @@ fn features_of_the_wrong_length_are_rejected() {
         matches!(err, DetectorError::ImageFeatureShape { channels: 16, .. }),
         "{err}"
     );
+    // Two views only where the config asks for the mirrored one.
     let fc = Tensor::zeros(Nhwc::new(2, 3, 4, 16));
-    assert!(net.detect(fc.view(), &q, 5).is_err());
+    assert!(!net.config().inference.mirror);
+    let err = net.detect(fc.view(), &q, 5).unwrap_err();
+    assert!(err.to_string().contains("inference.mirror"), "{err}");
     // A query folded by a network with another channel count.
     let mut other = small_config();
     other.trunk = TrunkConfig::resnet18(8);

@@ -11,7 +11,7 @@
 //! | [`names::CAMERA_FRAME`] | `[u8]`: RGB8 rows then depth `u16` mm (native endian), see [`frame_len`] | [`Header`] with [`FrameMeta`] |
 //! | [`names::SKETCH_QUERY`] | [`SketchQuery`] | [`Header`] |
 //! | [`names::SKETCH_FEATURES`] | `[f32]`: Fs, `tensor.channels` values | [`Header`] |
-//! | [`names::IMAGE_FEATURES`] | `[f32]`: Fc, NHWC `1 × tensor.height × tensor.width × tensor.channels` | [`Header`] |
+//! | [`names::IMAGE_FEATURES`] | `[f32]`: Fc, NHWC `V × tensor.height × tensor.width × tensor.channels`, V views back to back (the frame's; with the model's `inference.mirror` then the mirrored frame's), so V = payload length / `tensor.len()` | [`Header`] |
 //! | [`names::GRASP_DETECTIONS`] | [`GraspDetections`] | [`Header`] |
 //! | [`names::GRASP_COMMAND`] | [`GraspCommand`] | [`Header`] |
 //! | [`names::GRASP_OUTCOME`] | [`GraspOutcome`] | [`Header`] |

@@ -43,6 +43,27 @@ pub struct ModelConfig {
     pub sketch: SketchEncoderConfig,
     pub rpn: RpnConfig,
     pub roi_head: RoiHeadConfig,
+    /// How the runtime runs the network on a frame (absent: one plain view).
+    #[serde(default)]
+    pub inference: InferenceConfig,
+}
+
+/// Inference-time settings that need no weights of their own.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InferenceConfig {
+    /// Also run the trunk on the left-right mirrored frame and average the two views' RPN and ROI
+    /// outputs (test-time flip; training flips half its scenes). Fc then holds two maps, the
+    /// frame's and the mirrored frame's, and the trunk and heads cost about twice as much.
+    #[serde(default)]
+    pub mirror: bool,
+}
+
+impl InferenceConfig {
+    /// Views the trunk encodes per frame: 1, or 2 with the mirrored frame.
+    pub fn views(&self) -> usize {
+        1 + self.mirror as usize
+    }
 }
 
 /// The image size the model was trained for; cameras and the demo feed frames of this size.
@@ -318,6 +339,7 @@ impl ModelConfig {
                 detections_per_image: 100,
                 decode: RoiDecode::PerClass,
             },
+            inference: InferenceConfig::default(),
         }
     }
 
@@ -411,6 +433,24 @@ mod tests {
         assert_eq!(ModelConfig::from_toml_str(&text).unwrap(), config);
         assert_eq!(config.feature_channels(), 1024);
         assert_eq!(config.rpn.num_anchors(), 15);
+    }
+
+    #[test]
+    fn inference_defaults_to_one_plain_view_and_reads_the_mirror() {
+        let plain = ModelConfig::paper().to_toml_string();
+        let without: String = plain
+            .split("[inference]")
+            .next()
+            .expect("text before the section")
+            .to_string();
+        let cfg = ModelConfig::from_toml_str(&without).unwrap();
+        assert!(!cfg.inference.mirror);
+        assert_eq!(cfg.inference.views(), 1);
+        let with = format!("{without}\n[inference]\nmirror = true\n");
+        let cfg = ModelConfig::from_toml_str(&with).unwrap();
+        assert_eq!(cfg.inference.views(), 2);
+        let err = ModelConfig::from_toml_str(&format!("{with}flip = 1\n")).unwrap_err();
+        assert!(err.to_string().contains("flip"), "{err}");
     }
 
     #[test]

@@ -291,7 +291,13 @@ pub fn outcome_from_ipc(h: &ipc::Header, o: &ipc::GraspOutcome) -> GraspOutcome 
 pub fn features_from_ipc(h: &ipc::Header, values: &[f32], image: bool) -> crate::model::Tensor {
     let t = &h.tensor;
     let (shape, layout) = if image {
-        (vec![1, t.height, t.width, t.channels], "NHWC")
+        // Fc may hold several views of the frame back to back (ipc-types: IMAGE_FEATURES).
+        let views = if t.is_empty() {
+            1
+        } else {
+            (values.len() / t.len()).max(1) as u32
+        };
+        (vec![views, t.height, t.width, t.channels], "NHWC")
     } else {
         (vec![values.len() as u32], "C")
     };
@@ -311,6 +317,25 @@ pub fn features_from_ipc(h: &ipc::Header, values: &[f32], image: bool) -> crate:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn image_features_record_their_views_in_the_shape() {
+        let h = ipc::Header {
+            tensor: ipc::TensorMeta {
+                height: 3,
+                width: 4,
+                channels: 2,
+                stride: 8,
+            },
+            ..Default::default()
+        };
+        let one = features_from_ipc(&h, &[0.5; 24], true);
+        assert_eq!(one.shape, vec![1, 3, 4, 2]);
+        assert_eq!(one.data.len(), 24 * 4);
+        let two = features_from_ipc(&h, &[0.5; 48], true);
+        assert_eq!(two.shape, vec![2, 3, 4, 2]);
+        assert_eq!(features_from_ipc(&h, &[0.5; 5], false).shape, vec![5]);
+    }
 
     fn ipc_header() -> ipc::Header {
         let mut h = ipc::Header {

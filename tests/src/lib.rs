@@ -74,15 +74,17 @@ impl Services {
     }
 
     /// Waits until `n` more stderr lines contain `needle`.
-    pub fn wait_lines(&self, needle: &str, n: usize, timeout: Duration) {
-        let mut seen = 0;
-        while seen < n {
-            let line = self
-                .lines
-                .recv_timeout(timeout)
-                .unwrap_or_else(|_| panic!("watchdog: {seen} of {n} lines with {needle:?}"));
-            seen += line.contains(needle) as usize;
+    pub fn wait_lines(&self, needle: &str, n: usize, timeout: Duration) -> Vec<String> {
+        let mut seen = Vec::new();
+        while seen.len() < n {
+            let line = self.lines.recv_timeout(timeout).unwrap_or_else(|_| {
+                panic!("watchdog: {} of {n} lines with {needle:?}", seen.len())
+            });
+            if line.contains(needle) {
+                seen.push(line);
+            }
         }
+        seen
     }
 
     /// SIGINT to all, then waits; returns each service's name, stdout and whether it exited 0.

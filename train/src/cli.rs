@@ -164,6 +164,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.lr_gamma
         );
     }
+    // Before the pretraining stages, which would otherwise run first and be thrown away.
+    if !args.resume && args.out.join(trainer::STATE_FILE).exists() {
+        bail!(
+            "{} already holds a checkpoint: pass --resume to continue it, or choose a new output \
+             directory",
+            args.out.display()
+        );
+    }
     // candle's CPU kernels size their thread pools from this variable.
     std::env::set_var("RAYON_NUM_THREADS", args.threads.to_string());
     let config = ModelConfig::load(&args.config)?;
@@ -365,6 +373,12 @@ fn evaluate(net: &Network, data: &Data, args: &Args) -> anyhow::Result<()> {
     if args.eval_scenes == 0 {
         return Ok(());
     }
+    if net.config.inference.mirror {
+        eprintln!(
+            "note: this evaluation runs the candle network on one view; `sketchgrasp eval` runs \
+             the model as model.toml says, with its mirrored view"
+        );
+    }
     let mut rows = Vec::new();
     println!("split  queries  R@1    R@3    R@5    R@10   P@1    P@10");
     for split in [
@@ -425,6 +439,31 @@ mod tests {
             let e = run(wrap.unwrap().args).unwrap_err().to_string();
             assert!(e.contains("--pretrain-sketch-margin"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn a_used_output_directory_is_refused_before_any_pretraining() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join(crate::trainer::STATE_FILE), "{}").unwrap();
+        let out = dir.path().display().to_string();
+        let argv = [
+            "train",
+            "--data",
+            "toy:1",
+            "--config",
+            "none.toml",
+            "--out",
+            out.as_str(),
+            "--pretrain-sketch",
+            "400",
+        ];
+        let e = run(Wrap::try_parse_from(argv).unwrap().args)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("already holds a checkpoint") && e.contains("--resume"),
+            "{e}"
+        );
     }
 
     #[test]

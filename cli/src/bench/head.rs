@@ -170,6 +170,14 @@ fn model_rows(args: &Args, dir: &std::path::Path) -> Result<Vec<Row>> {
     let net = sketchgrasp_detector::Network::load(dir)
         .with_context(|| format!("loading the model in {}", dir.display()))?
         .with_parallelism(par);
+    if net.views() > 1 {
+        eprintln!(
+            "note: {} runs {} views per frame (inference.mirror); the parts below are one view's, \
+             and the detector runs them once per view",
+            dir.display(),
+            net.views()
+        );
+    }
     let input = &net.config().input;
     let (w0, h0) = (input.width, input.height);
     let mut rows = Vec::new();

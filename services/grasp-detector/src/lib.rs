@@ -48,8 +48,14 @@ struct Query {
     header: Header,
 }
 
-/// Checks a feature map's header against its payload and the network.
-pub fn check_features(h: &Header, len: usize, channels: usize) -> anyhow::Result<Nhwc> {
+/// Checks a feature map's header against its payload and the network: `views` maps of the
+/// header's size (1, or 2 with the model's mirrored view).
+pub fn check_features(
+    h: &Header,
+    len: usize,
+    channels: usize,
+    views: usize,
+) -> anyhow::Result<Nhwc> {
     let t = h.tensor;
     if t.channels as usize != channels {
         bail!(
@@ -58,18 +64,20 @@ pub fn check_features(h: &Header, len: usize, channels: usize) -> anyhow::Result
             t.channels
         );
     }
-    if t.is_empty() || t.len() != len {
+    if t.is_empty() || t.len() * views != len {
         bail!(
-            "frame {}: Fc header says {}x{}x{} = {} floats, the payload has {len}",
+            "frame {}: Fc header says {views} view(s) of {}x{}x{} = {} floats, the payload has \
+             {len} (the image encoder and the detector must load the same model.toml: \
+             inference.mirror sets the views)",
             h.seq,
             t.height,
             t.width,
             t.channels,
-            t.len()
+            t.len() * views
         );
     }
     Ok(Nhwc::new(
-        1,
+        views,
         t.height as usize,
         t.width as usize,
         t.channels as usize,
@@ -87,13 +95,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let net = args.model.load()?.with_parallelism(par);
     let channels = net.config().feature_channels();
+    let views = net.views();
     let rt = Runtime::new(&args.common.prefix, args.common.node_name(NAME))?;
     let maps = rt.slice_input::<f32>(names::IMAGE_FEATURES)?;
     let sketches = rt.slice_input::<f32>(names::SKETCH_FEATURES)?;
     let out = rt.output::<GraspDetections>(names::GRASP_DETECTIONS)?;
     log!(
         NAME,
-        "grasp-detector ready (C = {channels}, top {})",
+        "grasp-detector ready (C = {channels}, {views} view(s) per frame, top {})",
         args.top_k
     );
 
@@ -147,7 +156,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         frames += 1;
         let result = (|| -> anyhow::Result<()> {
             let header = *map.user_header();
-            let shape = check_features(&header, map.payload().len(), channels)?;
+            let shape = check_features(&header, map.payload().len(), channels, views)?;
             match mapping_of(map.payload().as_ptr() as *const u8) {
                 Some(path) if path.starts_with(&shm_tag) => in_place += 1,
                 _ => copied += 1,
@@ -220,12 +229,26 @@ mod tests {
             ..Header::default()
         };
         assert_eq!(
-            check_features(&h, 8 * 10 * 32, 32).unwrap(),
+            check_features(&h, 8 * 10 * 32, 32, 1).unwrap(),
             Nhwc::new(1, 8, 10, 32)
         );
-        let err = check_features(&h, 100, 32).unwrap_err().to_string();
+        assert_eq!(
+            check_features(&h, 2 * 8 * 10 * 32, 32, 2).unwrap(),
+            Nhwc::new(2, 8, 10, 32)
+        );
+        let err = check_features(&h, 100, 32, 1).unwrap_err().to_string();
         assert!(err.contains("frame 2") && err.contains("100"), "{err}");
-        let err = check_features(&h, 8 * 10 * 32, 64).unwrap_err().to_string();
+        let err = check_features(&h, 8 * 10 * 32, 64, 1)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("32 channels"), "{err}");
+        // One view where the model asks for two: the encoder ran another model.toml.
+        let err = check_features(&h, 8 * 10 * 32, 32, 2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("2 view(s)") && err.contains("inference.mirror"),
+            "{err}"
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! The image encoder process: the newest `camera/frame` → resized to the model's input width
 //! (aspect kept; a frame of the input size is used as it is) → ImageNet normalisation → ResNet
-//! trunk (conv1..layer3) → Fc, NHWC `1 × H/s × W/s × C` for the trunk's stride s, computed directly
+//! trunk (conv1..layer3) → Fc, NHWC `V × H/s × W/s × C` for the trunk's stride s and the model's
+//! V views (the frame; with `inference.mirror` then the frame mirrored left-right), computed directly
 //! into a loaned `image/features` sample, which the detector then reads in place: the feature map
 //! is never copied between processes. The header keeps the camera's frame size, from which the
 //! detector maps its grasps back to camera pixels.
@@ -11,9 +12,10 @@
 
 use anyhow::{bail, Context};
 use faer::Par;
+use sketchgrasp_detector::network::normalize_views_into;
 use sketchgrasp_detector::resize::fit_frame;
 use sketchgrasp_ipc_types::{names, split_frame, Header, Stage, TensorMeta};
-use sketchgrasp_model::{normalize_imagenet_rgb8_into, Nhwc, Tensor, TensorView, TensorViewMut};
+use sketchgrasp_model::{Nhwc, Tensor, TensorView, TensorViewMut};
 use sketchgrasp_service_runtime::{
     log, now_ns, CommonArgs, Flow, ModelArgs, Runtime, StampExt, Wake,
 };
@@ -63,10 +65,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = net.config().clone();
     let stride = cfg.trunk.stride();
     let channels = cfg.feature_channels();
+    let views = cfg.inference.views();
     // Never below the model's input size: every frame is resized to its width.
     let max_w = (args.max_width.unwrap_or(0) as usize).max(cfg.input.width);
     let max_h = (args.max_height.unwrap_or(0) as usize).max(cfg.input.height);
-    let max_len = (max_w / stride) * (max_h / stride) * channels;
+    let max_len = views * (max_w / stride) * (max_h / stride) * channels;
     let par = if args.threads == 1 {
         Par::Seq
     } else {
@@ -77,10 +80,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let out = rt.slice_output::<f32>(names::IMAGE_FEATURES, max_len)?;
     log!(
         NAME,
-        "image-encoder ready (C = {channels}, up to {max_w}x{max_h})"
+        "image-encoder ready (C = {channels}, {views} view(s) per frame, up to {max_w}x{max_h})"
     );
     // The normalised input is reused across frames: no allocation per frame at a fixed size.
-    let mut input = Tensor::zeros(Nhwc::new(1, stride, stride, 3));
+    let mut input = Tensor::zeros(Nhwc::new(views, stride, stride, 3));
     rt.run(&[frames.wait()], None, |wake| {
         if wake != Wake::Input(0) {
             return Flow::Continue;
@@ -105,11 +108,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let (fw, fh) = check_frame(&header, frame.payload().len())?;
             let (rgb, _) = split_frame(frame.payload(), fw, fh)?;
             let (rgb, (w, h)) = fit_frame(&cfg, rgb, fw, fh);
-            let in_shape = Nhwc::new(1, h, w, 3);
+            let in_shape = Nhwc::new(views, h, w, 3);
             if input.shape() != in_shape {
                 input = Tensor::zeros(in_shape);
             }
-            normalize_imagenet_rgb8_into(&rgb, input.view_mut())?;
+            normalize_views_into(&rgb, input.view_mut())?;
             let out_shape = net.trunk().output_shape(in_shape)?;
             let n = out_shape.len();
             if n > max_len {
