@@ -15,7 +15,7 @@
 //! A model directory holds `model.toml` ([`ModelConfig`]) and `model.safetensors` (names in
 //! `sketchgrasp_model::config`); loading takes every tensor by name and shape and fails on leftovers.
 
-use crate::ensemble::{detect_views, mirror_rgb8, View};
+use crate::ensemble::{detect_views, View};
 use crate::error::DetectorError;
 use crate::head::{random_head_tensors, Detection, FoldedQuery, GraspHead};
 use faer::Par;
@@ -357,8 +357,14 @@ pub fn normalize_views_into(rgb8: &[u8], mut out: TensorViewMut<'_>) -> Result<(
     let (plain, mirrored) = out.data_mut().split_at_mut(one.len());
     normalize_imagenet_rgb8_into(rgb8, TensorViewMut::new(plain, one)?)?;
     if s.n == 2 {
-        let flipped = mirror_rgb8(rgb8, s.w, s.h);
-        normalize_imagenet_rgb8_into(&flipped, TensorViewMut::new(mirrored, one)?)?;
+        // Normalisation is per pixel, so mirroring the normalised frame is the same; no copy of
+        // the frame per call.
+        let row = s.w * s.c;
+        for (dst, src) in mirrored.chunks_exact_mut(row).zip(plain.chunks_exact(row)) {
+            for (d, p) in dst.chunks_exact_mut(s.c).zip(src.chunks_exact(s.c).rev()) {
+                d.copy_from_slice(p);
+            }
+        }
     }
     Ok(())
 }
