@@ -22,8 +22,8 @@ use faer::Par;
 use sketchgrasp_model::config::{ModelConfig, SketchEncoderKind};
 use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_model::{
-    normalize_imagenet_rgb8, normalize_imagenet_rgb8_into, save_named, NamedTensor, Nhwc,
-    ShapeError, Tensor, TensorView, TensorViewMut, Trunk, Weights,
+    normalize_imagenet_rgb8_into, save_named, NamedTensor, Nhwc, ShapeError, Tensor, TensorView,
+    TensorViewMut, Trunk, Weights,
 };
 use sketchgrasp_sketch::{
     preprocess, GraphSketchEncoder, ImageSketchEncoder, PreprocessConfig, Sketch, StrokeGraph,
@@ -33,9 +33,6 @@ use std::path::Path;
 /// File names inside a model directory.
 pub const CONFIG_FILE: &str = "model.toml";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
-
-/// A frame resized to the network's input, and that size.
-type Fitted<'a> = (std::borrow::Cow<'a, [u8]>, (usize, usize));
 
 /// Trunk, sketch encoder and grasp head, ready for inference.
 #[derive(Debug)]
@@ -187,12 +184,56 @@ impl Network {
         width: usize,
         height: usize,
     ) -> Result<Tensor, DetectorError> {
-        self.check_image(rgb8, width, height)?;
-        let x = normalize_imagenet_rgb8(rgb8, height, width)?;
-        Ok(self.trunk.forward(x.view(), self.par)?)
+        self.encode(rgb8, width, height, 1)
     }
 
-    fn check_image(&self, rgb8: &[u8], width: usize, height: usize) -> Result<(), DetectorError> {
+    /// Views the trunk encodes per frame: 1, or 2 with `inference.mirror` (Fc's batch size).
+    pub fn views(&self) -> usize {
+        self.cfg.inference.views()
+    }
+
+    /// A frame at a size the trunk takes → Fc of its [`Network::views`]: the frame, then (with
+    /// `inference.mirror`) the frame mirrored left-right, `V × height/s × width/s × C`.
+    pub fn encode_views(
+        &self,
+        rgb8: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<Tensor, DetectorError> {
+        self.encode(rgb8, width, height, self.views())
+    }
+
+    /// A camera frame of any size → Fc of its views ([`Network::encode_views`]) on the frame
+    /// resized to the model's input width ([`crate::resize::input_size_for`]), and the size the
+    /// network saw. Map the grasps found on it back with [`crate::resize::to_frame`].
+    pub fn encode_frame(
+        &self,
+        rgb8: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<(Tensor, (usize, usize)), DetectorError> {
+        self.encode_fitted(rgb8, width, height, self.views())
+    }
+
+    /// [`Network::encode_frame`] with one plain view whatever the config says (ensembles and
+    /// probes that build their own views).
+    pub fn encode_frame_single(
+        &self,
+        rgb8: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<(Tensor, (usize, usize)), DetectorError> {
+        self.encode_fitted(rgb8, width, height, 1)
+    }
+
+    /// `views` views of a frame at a size the trunk takes, as one batch.
+    fn encode(
+        &self,
+        rgb8: &[u8],
+        width: usize,
+        height: usize,
+        views: usize,
+    ) -> Result<Tensor, DetectorError> {
         let stride = self.cfg.trunk.stride();
         if width == 0
             || height == 0
@@ -210,63 +251,20 @@ impl Network {
                 got: rgb8.len(),
             });
         }
-        Ok(())
-    }
-
-    /// Views the trunk encodes per frame: 1, or 2 with `inference.mirror` (Fc's batch size).
-    pub fn views(&self) -> usize {
-        self.cfg.inference.views()
-    }
-
-    /// A frame at a size the trunk takes → Fc of its [`Network::views`]: the frame, then (with
-    /// `inference.mirror`) the frame mirrored left-right, `V × height/s × width/s × C`.
-    pub fn encode_views(
-        &self,
-        rgb8: &[u8],
-        width: usize,
-        height: usize,
-    ) -> Result<Tensor, DetectorError> {
-        let views = self.views();
-        if views == 1 {
-            return self.encode_image(rgb8, width, height);
-        }
-        self.check_image(rgb8, width, height)?;
         let mut x = Tensor::zeros(Nhwc::new(views, height, width, 3));
         normalize_views_into(rgb8, x.view_mut())?;
         Ok(self.trunk.forward(x.view(), self.par)?)
     }
 
-    /// A camera frame of any size → Fc of its views ([`Network::encode_views`]) on the frame
-    /// resized to the model's input width ([`crate::resize::input_size_for`]), and the size the
-    /// network saw. Map the grasps found on it back with [`crate::resize::to_frame`].
-    pub fn encode_frame(
+    /// A camera frame of any size, resized to the model's input width, → Fc of `views` views and
+    /// the size the network saw.
+    fn encode_fitted(
         &self,
         rgb8: &[u8],
         width: usize,
         height: usize,
+        views: usize,
     ) -> Result<(Tensor, (usize, usize)), DetectorError> {
-        let (rgb8, (w, h)) = self.fit(rgb8, width, height)?;
-        Ok((self.encode_views(&rgb8, w, h)?, (w, h)))
-    }
-
-    /// [`Network::encode_frame`] with one plain view whatever the config says (ensembles and
-    /// probes that build their own views).
-    pub fn encode_frame_single(
-        &self,
-        rgb8: &[u8],
-        width: usize,
-        height: usize,
-    ) -> Result<(Tensor, (usize, usize)), DetectorError> {
-        let (rgb8, (w, h)) = self.fit(rgb8, width, height)?;
-        Ok((self.encode_image(&rgb8, w, h)?, (w, h)))
-    }
-
-    fn fit<'a>(
-        &self,
-        rgb8: &'a [u8],
-        width: usize,
-        height: usize,
-    ) -> Result<Fitted<'a>, DetectorError> {
         let expected = width * height * 3;
         if width == 0 || height == 0 || rgb8.len() != expected {
             return Err(DetectorError::ImageBuffer {
@@ -276,7 +274,8 @@ impl Network {
                 got: rgb8.len(),
             });
         }
-        Ok(crate::resize::fit_frame(&self.cfg, rgb8, width, height))
+        let (rgb8, (w, h)) = crate::resize::fit_frame(&self.cfg, rgb8, width, height);
+        Ok((self.encode(&rgb8, w, h, views)?, (w, h)))
     }
 
     /// Strokes → stroke graph (RDP, node cap, normalisation) → Fs.
