@@ -274,6 +274,7 @@ impl Network {
                 got: rgb8.len(),
             });
         }
+        crate::resize::check_fitted(&self.cfg, width, height)?;
         let (rgb8, (w, h)) = crate::resize::fit_frame(&self.cfg, rgb8, width, height);
         Ok((self.encode(&rgb8, w, h, views)?, (w, h)))
     }

@@ -8,7 +8,8 @@
 //! [`resize_rgb8`] resamples with an area (box) filter, which averages every source pixel a
 //! destination pixel covers: exact block means for integer factors, no aliasing when shrinking.
 
-use sketchgrasp_model::config::ModelConfig;
+use crate::error::DetectorError;
+use sketchgrasp_model::config::{ModelConfig, MAX_INPUT_SIDE};
 use sketchgrasp_model::grasp::Grasp;
 use std::borrow::Cow;
 
@@ -23,6 +24,33 @@ pub fn input_size_for(cfg: &ModelConfig, width: usize, height: usize) -> (usize,
     let h = height as f64 * w as f64 / width as f64;
     let h = ((h / stride as f64).round() as usize).max(1) * stride;
     (w, h)
+}
+
+/// Fails when a `width × height` frame, resized to the model's input width, would exceed
+/// [`MAX_INPUT_SIDE`] (a 1×20000 image would become 320×6,400,000): checked before anything is
+/// allocated.
+pub fn check_fitted(cfg: &ModelConfig, width: usize, height: usize) -> Result<(), DetectorError> {
+    // The aspect ratio in f64 first: `height * w` cannot overflow there.
+    let (fitted_w, fitted_h) = if width == 0 || height == 0 {
+        (cfg.input.width, cfg.input.height)
+    } else {
+        let h = height as f64 * cfg.input.width as f64 / width as f64;
+        if h > MAX_INPUT_SIDE as f64 {
+            (cfg.input.width, h.round() as usize)
+        } else {
+            input_size_for(cfg, width, height)
+        }
+    };
+    if fitted_w > MAX_INPUT_SIDE || fitted_h > MAX_INPUT_SIDE {
+        return Err(DetectorError::ImageTooLarge {
+            width,
+            height,
+            fitted_w,
+            fitted_h,
+            limit: MAX_INPUT_SIDE,
+        });
+    }
+    Ok(())
 }
 
 /// A frame at the network's input size ([`input_size_for`]) and that size: borrowed when the frame
@@ -113,6 +141,23 @@ pub fn to_frame(g: &Grasp, net: (usize, usize), frame: (usize, usize)) -> Grasp 
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn a_frame_whose_fitted_height_is_unbounded_is_refused_before_any_allocation() {
+        let mut cfg = ModelConfig::paper();
+        (cfg.input.width, cfg.input.height) = (320, 240);
+        assert!(check_fitted(&cfg, 640, 480).is_ok());
+        assert!(
+            check_fitted(&cfg, 1, 12).is_ok(),
+            "320x3840 is within the limit"
+        );
+        let err = check_fitted(&cfg, 1, 20_000).unwrap_err().to_string();
+        assert!(
+            err.contains("1×20000") && err.contains("320×6400000") && err.contains("4096"),
+            "{err}"
+        );
+        assert!(check_fitted(&cfg, 1, usize::MAX).is_err());
+    }
 
     /// The literal area filter: each destination pixel is the integral of the source image (a
     /// piecewise-constant function) over its footprint, divided by the footprint's area.

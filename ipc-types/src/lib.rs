@@ -52,6 +52,13 @@ pub mod names {
     ];
 }
 
+/// Event service (no payload) on which a stage announces that it is (again) ready: a restarted
+/// stage's peers re-deliver their history to it at once and the lock-step sketch source
+/// re-triggers the frame the crash lost, instead of waiting for its frame timeout.
+pub const GRAPH_READY: &str = "graph/ready";
+/// Nodes of one run that may announce readiness / listen for it on [`GRAPH_READY`].
+pub const GRAPH_MAX_NODES: usize = 16;
+
 /// Event id a publisher notifies after `send()`.
 pub const EVENT_SAMPLE: usize = 1;
 /// Event id iceoryx2 emits when a notifier's process died (`notifier_dead_event`).
@@ -397,12 +404,15 @@ impl SketchQuery {
         };
         let mut n = 0usize;
         let mut s = 0usize;
-        for stroke in strokes {
+        let mut strokes = strokes.into_iter();
+        while let Some(stroke) = strokes.next() {
+            // The error names the sketch's whole size, not where the count crossed the limit.
             if s == QUERY_MAX_STROKES {
-                return Err(QueryError::TooManyStrokes(s + 1));
+                return Err(QueryError::TooManyStrokes(s + 1 + strokes.count()));
             }
             if n + stroke.len() > QUERY_MAX_POINTS {
-                return Err(QueryError::TooManyPoints(n + stroke.len()));
+                let rest: usize = strokes.map(<[_]>::len).sum();
+                return Err(QueryError::TooManyPoints(n + stroke.len() + rest));
             }
             q.points[n..n + stroke.len()].copy_from_slice(stroke);
             n += stroke.len();
@@ -708,6 +718,19 @@ mod tests {
         assert_eq!(
             SketchQuery::from_strokes(1, Category::default(), [long.as_slice()]).unwrap_err(),
             QueryError::TooManyPoints(QUERY_MAX_POINTS + 1)
+        );
+        // The whole sketch's size is named, not the count where it crossed the limit.
+        let dot: &[[f32; 2]] = &[[1.0, 1.0]];
+        let many = vec![dot; 10_000];
+        assert_eq!(
+            SketchQuery::from_strokes(1, Category::default(), many).unwrap_err(),
+            QueryError::TooManyStrokes(10_000)
+        );
+        let half = vec![[0.0f32; 2]; QUERY_MAX_POINTS / 2 + 1];
+        let three = [half.as_slice(), half.as_slice(), half.as_slice()];
+        assert_eq!(
+            SketchQuery::from_strokes(1, Category::default(), three).unwrap_err(),
+            QueryError::TooManyPoints(3 * (QUERY_MAX_POINTS / 2 + 1))
         );
     }
 

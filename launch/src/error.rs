@@ -94,11 +94,11 @@ impl fmt::Display for ValidationError {
 /// Why a graph file could not be turned into a [`crate::Plan`].
 #[derive(Debug, thiserror::Error)]
 pub enum PlanError {
-    #[error("cannot read graph file {path:?}: {source}")]
+    // Causes are part of the messages, not also `source()`s: {:#} would print them twice.
+    #[error("cannot read graph file {path:?}: {cause}")]
     Read {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// Every problem found in the file (validation does not stop at the first).
     #[error("invalid graph file {origin}:\n{}", list(errors))]
@@ -136,7 +136,7 @@ pub enum StartError {
     #[error("invalid iceoryx2 prefix {0:?}")]
     BadPrefix(String),
     #[error("cannot start the supervisor thread: {0}")]
-    Thread(#[source] std::io::Error),
+    Thread(std::io::Error),
 }
 
 /// Why a control request on a running graph failed.

@@ -102,6 +102,8 @@ pub use run::{
     Event, LaunchOptions, Launcher, NodeState, NodeStatus, Outcome, RunningGraph, ShutdownHandle,
     StopReason,
 };
-pub use shm::{clean_stale_resources, config_for_prefix, StaleReport};
+pub use shm::{
+    clean_stale_resources, config_for_prefix, remove_run_leftovers_if_unused, StaleReport,
+};
 pub use signals::shutdown_on_termination_signals;
 pub use spec::RestartPolicy;

@@ -163,9 +163,9 @@ impl Plan {
     /// Reads and validates a graph file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Plan, PlanError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| PlanError::Read {
+        let text = std::fs::read_to_string(path).map_err(|cause| PlanError::Read {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         Plan::parse(&text, &PlanContext::for_file(path))
     }

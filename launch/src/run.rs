@@ -629,6 +629,11 @@ impl Supervisor {
         });
         let stuck = self.shutdown(&rx);
         self.clean_stale();
+        // Every node is reaped: nothing of the run may stay in /dev/shm (unless a process outside
+        // the graph still uses the prefix; the last one removes it).
+        if stuck.is_empty() {
+            let _ = shm::remove_run_leftovers_if_unused(&self.prefix);
+        }
         let outcome = Outcome {
             reason,
             nodes: self.shared.lock().nodes.clone(),

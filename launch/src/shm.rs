@@ -69,3 +69,23 @@ fn remove(view: iceoryx2::node::DeadNodeView<ipc::Service>) -> Result<(), NodeCl
     }
     view.try_remove_stale_resources()
 }
+
+/// After a run: removes the one file iceoryx2 keeps per prefix beyond every node (the global
+/// management segment, `<prefix>…_node…global_mgmt` in /dev/shm) when no node of the prefix is
+/// alive any more. Returns whether it removed it. Another process of the prefix (a recorder, a
+/// test) that is still running keeps it, and removes it itself when it is the last.
+pub fn remove_run_leftovers_if_unused(prefix: &str) -> Result<bool, StartError> {
+    let report = clean_stale_resources(prefix)?;
+    if report.alive > 0 || report.failed > 0 {
+        return Ok(false);
+    }
+    let config = config_for_prefix(prefix)?;
+    // SAFETY: no node of this prefix is alive (just listed); a node created between the listing
+    // and this call would only see its node counter start again.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }.map_err(|e| {
+        StartError::StaleCleanup {
+            prefix: prefix.to_string(),
+            message: format!("removing the management segment: {e:?}"),
+        }
+    })
+}

@@ -66,6 +66,9 @@ impl InferenceConfig {
     }
 }
 
+/// The largest model input side (and the largest side a frame is resized to) the runtime accepts.
+pub const MAX_INPUT_SIDE: usize = 4096;
+
 /// The image size the model was trained for; cameras and the demo feed frames of this size.
 /// The network itself is fully convolutional and accepts any size that is a multiple of 16.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -372,6 +375,46 @@ impl ModelConfig {
         if self.input.width == 0 || self.input.height == 0 {
             return bad("input", "width and height must be positive");
         }
+        // Every size below allocates (tensors, weights, shared memory): a hostile or mistyped
+        // file must fail here, by name, not as an abort on memory later.
+        let limits: [(&str, usize, usize); 14] = [
+            ("input.width", self.input.width, MAX_INPUT_SIDE),
+            ("input.height", self.input.height, MAX_INPUT_SIDE),
+            ("trunk.base_width", self.trunk.base_width, 512),
+            (
+                "trunk.layers",
+                self.trunk.layers.iter().copied().max().unwrap_or(0),
+                64,
+            ),
+            ("sketch.hidden", self.sketch.hidden, 4096),
+            ("sketch.max_nodes", self.sketch.max_nodes, 4096),
+            ("sketch.raster_size", self.sketch.raster_size, 1024),
+            ("rpn.mid_channels", self.rpn.mid_channels, 4096),
+            ("rpn.pre_nms_top_n", self.rpn.pre_nms_top_n, 100_000),
+            ("rpn.post_nms_top_n", self.rpn.post_nms_top_n, 100_000),
+            ("roi_head.pool_size", self.roi_head.pool_size, 32),
+            ("roi_head.sampling_ratio", self.roi_head.sampling_ratio, 16),
+            (
+                "roi_head.reduce_channels",
+                self.roi_head.reduce_channels.max(self.roi_head.fc_width),
+                8192,
+            ),
+            (
+                "roi_head.detections_per_image",
+                self.roi_head.detections_per_image,
+                10_000,
+            ),
+        ];
+        for (field, value, limit) in limits {
+            if value > limit {
+                return Err(ConfigError::Invalid(format!(
+                    "{field} is {value}, the limit is {limit}"
+                )));
+            }
+        }
+        if self.rpn.num_anchors() > 256 {
+            return bad("rpn", "at most 256 anchors (scales × ratios)");
+        }
         if self.trunk.base_width == 0 || self.trunk.layers.contains(&0) {
             return bad("trunk", "base_width and every layer count must be positive");
         }
@@ -451,6 +494,22 @@ mod tests {
         assert_eq!(cfg.inference.views(), 2);
         let err = ModelConfig::from_toml_str(&format!("{with}flip = 1\n")).unwrap_err();
         assert!(err.to_string().contains("flip"), "{err}");
+    }
+
+    #[test]
+    fn sizes_that_would_exhaust_memory_are_refused_by_name() {
+        let text = ModelConfig::paper().to_toml_string();
+        let huge = text.replacen("width = 640", "width = 100000", 1);
+        let huge = huge.replacen("height = 480", "height = 80000", 1);
+        assert_ne!(huge, text, "the paper's input is 640x480");
+        let err = ModelConfig::from_toml_str(&huge).unwrap_err().to_string();
+        assert!(
+            err.contains("input.width is 100000, the limit is 4096"),
+            "{err}"
+        );
+        let wide = text.replacen("base_width = 64", "base_width = 1000000", 1);
+        let err = ModelConfig::from_toml_str(&wide).unwrap_err().to_string();
+        assert!(err.contains("trunk.base_width is 1000000"), "{err}");
     }
 
     #[test]

@@ -185,6 +185,17 @@ impl Weights {
             });
         }
         let (_, data) = self.tensors.remove(name).expect("present: checked above");
+        // A NaN or infinite weight makes every output meaningless without failing anything.
+        if let Some((i, v)) = data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(WeightsError::Invalid {
+                name: name.to_string(),
+                reason: format!(
+                    "value {i} of {} in {} is {v} (corrupt weights, or training diverged)",
+                    data.len(),
+                    self.source_name
+                ),
+            });
+        }
         self.taken.insert(name.to_string());
         Ok(data)
     }

@@ -83,6 +83,28 @@ fn missing_tensor_is_named() {
 }
 
 #[test]
+fn a_nan_or_infinite_weight_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    save_safetensors(
+        &path,
+        &[
+            ("a", &[3], &[1.0, f32::NAN, 2.0]),
+            ("b", &[1], &[f32::INFINITY]),
+        ],
+    )
+    .unwrap();
+    let mut w = Weights::load(&path).unwrap();
+    let e = w.take("a", &[3]).unwrap_err().to_string();
+    assert!(
+        e.contains("`a`") && e.contains("value 1 of 3") && e.contains("NaN"),
+        "{e}"
+    );
+    let e = w.take("b", &[1]).unwrap_err().to_string();
+    assert!(e.contains("`b`") && e.contains("inf"), "{e}");
+}
+
+#[test]
 fn wrong_shape_is_named_with_both_shapes() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("w.safetensors");

@@ -26,4 +26,5 @@ pub mod model;
 pub mod reader;
 pub mod replay;
 pub mod schemas;
+pub mod walk;
 pub mod writer;

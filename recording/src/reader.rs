@@ -1,23 +1,29 @@
 //! Opening recordings, judging their health, and streaming their messages in file order.
 //!
 //! A complete file has its summary (schemas, channels, statistics, chunk indexes) and footer. A file
-//! whose writer was killed has neither: [`Recording::open`] then scans it linearly, reports
-//! [`Health::NoSummary`] if it ends cleanly at a record boundary or [`Health::Truncated`] if it ends
-//! in the middle of a record, and still serves every message up to the last complete chunk. Files
-//! that are not MCAP, or are MCAP of another profile, are refused with an error that says so.
+//! whose writer was killed has neither: it reports [`Health::NoSummary`] if it ends cleanly at a
+//! record boundary or [`Health::Truncated`] if it ends in the middle of a record, and still serves
+//! every message up to the last complete chunk. Every file is read chunk by chunk
+//! ([`crate::walk`]): a chunk that does not decode is skipped as a [`Damage`] with its byte range
+//! and the chunks after it are still served; a summary that is unreadable or disagrees with the
+//! data is [`Health::SummaryDamaged`], and the data is read without it. Files that are not MCAP,
+//! or are MCAP of another profile, are refused with an error that says so.
 //!
-//! Messages are streamed from disk (one chunk in memory at a time), never loaded whole.
+//! Messages are streamed from disk (one chunk in memory at a time), never loaded whole; opening a
+//! file reads it once to find its damage.
 
 use std::collections::BTreeMap;
 use std::fmt;
 use std::fs::File;
-use std::io::{BufReader, Read, Seek};
+use std::io::{Read, Seek};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use mcap::sans_io::{LinearReaderOptions, SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 
 use crate::schemas::PROFILE;
+pub use crate::walk::Damage;
+use crate::walk::{End, Item, Walker};
 
 // The underlying error is part of each message, not a `source()`: chained printing ({:#})
 // would show it twice.
@@ -45,11 +51,11 @@ pub enum ReadError {
         path: PathBuf,
         cause: mcap::McapError,
     },
-    #[error("{path} is truncated: it ends inside a record at byte {size} ({cause}); the messages before it were readable")]
+    #[error("{path} is truncated: it ends inside a record that starts at byte {at} ({reason}); the messages before it were readable")]
     Truncated {
         path: PathBuf,
-        size: u64,
-        cause: mcap::McapError,
+        at: u64,
+        reason: String,
     },
     #[error("reading {path}: {cause}")]
     Io {
@@ -69,6 +75,9 @@ pub enum Health {
     /// The file ends inside a record (the writer was killed mid-chunk, or the file was cut).
     /// Messages up to the last complete chunk are readable.
     Truncated { reason: String },
+    /// The file has a footer, but its summary does not read or disagrees with the data (a bad
+    /// chunk index, wrong statistics); the data was read without it.
+    SummaryDamaged { reason: String },
 }
 
 impl fmt::Display for Health {
@@ -82,6 +91,10 @@ impl fmt::Display for Health {
             Health::Truncated { reason } => write!(
                 f,
                 "truncated ({reason}); recovered by a linear scan up to the last complete chunk"
+            ),
+            Health::SummaryDamaged { reason } => write!(
+                f,
+                "summary damaged ({reason}); every chunk recovered by a linear scan"
             ),
         }
     }
@@ -117,6 +130,8 @@ pub struct Info {
     pub chunk_count: Option<usize>,
     pub compression: Vec<String>,
     pub topics: Vec<TopicInfo>,
+    /// Byte ranges that could not be read (damaged chunks); their messages are not counted.
+    pub damaged: Vec<Damage>,
 }
 
 impl Info {
@@ -151,7 +166,27 @@ impl fmt::Display for Info {
         };
         writeln!(f, "profile:     {:?}{note}", self.profile)?;
         writeln!(f, "library:     {}", self.library)?;
-        writeln!(f, "state:       {}", self.health)?;
+        if self.damaged.is_empty() || self.health != Health::Complete {
+            writeln!(f, "state:       {}", self.health)?;
+        } else {
+            writeln!(
+                f,
+                "state:       damaged (summary and index present, {} range(s) unreadable; \
+                 the counts below are what was read)",
+                self.damaged.len()
+            )?;
+        }
+        if !self.damaged.is_empty() {
+            let lost: u64 = self.damaged.iter().map(|d| d.end - d.start).sum();
+            writeln!(
+                f,
+                "damaged:     {} range(s), {lost} bytes lost; every other chunk was read",
+                self.damaged.len()
+            )?;
+            for d in &self.damaged {
+                writeln!(f, "  {d}")?;
+            }
+        }
         writeln!(f, "messages:    {}", self.message_count)?;
         match self.time_range_ns {
             Some((a, b)) => writeln!(
@@ -205,6 +240,10 @@ struct ScanStats {
     channels: BTreeMap<u16, (Arc<mcap::Channel<'static>>, u64)>,
     message_count: u64,
     time_range: Option<(u64, u64)>,
+    /// Offsets of the chunks found, decoded or not, and the compressions of those decoded.
+    chunks: Vec<u64>,
+    compression: Vec<String>,
+    damaged: Vec<Damage>,
 }
 
 /// An opened recording file; see the module docs.
@@ -215,7 +254,7 @@ pub struct Recording {
     library: String,
     summary: Option<mcap::Summary>,
     health: Health,
-    scan: Option<ScanStats>,
+    scan: ScanStats,
 }
 
 /// Reads the MCAP header record after the magic: opcode 0x01, u64 length, then two u32-prefixed
@@ -333,11 +372,13 @@ impl Recording {
             });
         }
         let mut summary = None;
+        let mut summary_problem = None;
         if ends_with_magic(&mut file, size).map_err(io)? {
-            summary = read_summary(&mut file, size).map_err(|source| ReadError::BadSummary {
-                path: path.clone(),
-                cause: source,
-            })?;
+            // A summary that does not read is damage, not a reason to refuse the data.
+            match read_summary(&mut file, size) {
+                Ok(s) => summary = s,
+                Err(e) => summary_problem = Some(format!("it does not read: {e}")),
+            }
         }
         let mut rec = Self {
             path,
@@ -346,21 +387,27 @@ impl Recording {
             library,
             health: Health::Complete,
             summary,
-            scan: None,
+            scan: ScanStats::default(),
         };
-        if rec.summary.is_none() {
-            rec.scan()?;
-        }
+        rec.walk_all(summary_problem)?;
         Ok(rec)
     }
 
-    /// Counts what a file without a summary holds and finds where it stops being readable.
-    fn scan(&mut self) -> Result<(), ReadError> {
+    fn walker(&self) -> Result<Walker, ReadError> {
+        let file = File::open(&self.path).map_err(|source| ReadError::Open {
+            path: self.path.clone(),
+            cause: source,
+        })?;
+        Ok(Walker::new(file, self.size, self.summary.as_ref()))
+    }
+
+    /// Reads every chunk once: what the file holds, what is damaged, where it stops.
+    fn walk_all(&mut self, summary_problem: Option<String>) -> Result<(), ReadError> {
         let mut stats = ScanStats::default();
-        let mut health = Health::NoSummary;
-        for item in self.raw_messages(true)? {
+        let mut walk = self.walker()?;
+        for item in walk.by_ref() {
             match item {
-                Ok(m) => {
+                Item::Message(m) => {
                     stats.message_count += 1;
                     stats.time_range = Some(match stats.time_range {
                         None => (m.log_time, m.log_time),
@@ -372,33 +419,60 @@ impl Recording {
                         .or_insert_with(|| (m.channel.clone(), 0))
                         .1 += 1;
                 }
-                Err(e) => {
-                    health = Health::Truncated {
-                        reason: e.to_string(),
-                    };
-                    break;
+                Item::Chunk {
+                    offset,
+                    compression,
+                } => {
+                    stats.chunks.push(offset);
+                    if !compression.is_empty() && !stats.compression.contains(&compression) {
+                        stats.compression.push(compression);
+                    }
                 }
+                Item::Damaged(d) => stats.damaged.push(d),
             }
         }
-        self.health = health;
-        self.scan = Some(stats);
+        stats.compression.sort();
+        let problem = summary_problem.or_else(|| {
+            let s = self.summary.as_ref()?;
+            let mut indexed: Vec<u64> = s
+                .chunk_indexes
+                .iter()
+                .map(|c| c.chunk_start_offset)
+                .collect();
+            indexed.sort_unstable();
+            let counted = s.stats.as_ref().map(|st| st.message_count);
+            if indexed != stats.chunks {
+                Some(format!(
+                    "its index lists {} chunk(s), the data holds {} at other offsets",
+                    indexed.len(),
+                    stats.chunks.len()
+                ))
+            } else if stats.damaged.is_empty() && counted.is_some_and(|n| n != stats.message_count)
+            {
+                Some(format!(
+                    "its statistics count {} messages, the data holds {}",
+                    counted.unwrap_or(0),
+                    stats.message_count
+                ))
+            } else {
+                None
+            }
+        });
+        self.health = match (walk.end(), problem) {
+            (Some(End::Truncated { at, reason }), _) => Health::Truncated {
+                reason: format!("a record at byte {at}: {reason}"),
+            },
+            (_, Some(reason)) => Health::SummaryDamaged { reason },
+            _ if self.summary.is_some() => Health::Complete,
+            _ => Health::NoSummary,
+        };
+        self.scan = stats;
         Ok(())
     }
 
-    fn raw_messages(
-        &self,
-        lenient: bool,
-    ) -> Result<mcap::io::MessageReader<BufReader<File>>, ReadError> {
-        let file = File::open(&self.path).map_err(|source| ReadError::Open {
-            path: self.path.clone(),
-            cause: source,
-        })?;
-        Ok(mcap::io::MessageReader::new_with_options(
-            BufReader::with_capacity(1 << 16, file),
-            LinearReaderOptions::default()
-                .with_skip_end_magic(lenient)
-                .with_validate_chunk_crcs(true),
-        ))
+    /// The byte ranges that could not be read (damaged chunks), in file order.
+    pub fn damaged(&self) -> &[Damage] {
+        &self.scan.damaged
     }
 
     pub fn path(&self) -> &Path {
@@ -413,14 +487,13 @@ impl Recording {
         &self.profile
     }
 
-    /// Every message in file order (which the writer guarantees is log-time order). On a damaged
-    /// file the last item is a [`ReadError::Truncated`]; callers that replay what is readable
-    /// stop there.
+    /// Every message in file order (which the writer guarantees is log-time order), damaged
+    /// chunks skipped (see [`Recording::damaged`]). On a truncated file the last item is a
+    /// [`ReadError::Truncated`]; callers that replay what is readable stop there.
     pub fn messages(&self) -> Result<Messages, ReadError> {
         Ok(Messages {
-            inner: self.raw_messages(self.health != Health::Complete)?,
+            inner: self.walker()?,
             path: self.path.clone(),
-            size: self.size,
             done: false,
         })
     }
@@ -442,7 +515,7 @@ impl Recording {
             message_encoding: c.message_encoding.clone(),
             count,
         };
-        let mut topics: Vec<TopicInfo> = match (&self.summary, &self.scan) {
+        let mut topics: Vec<TopicInfo> = match (self.summary_trusted(), &self.scan) {
             (Some(s), _) => s
                 .channels
                 .values()
@@ -455,8 +528,7 @@ impl Recording {
                     info(c, n)
                 })
                 .collect(),
-            (None, Some(scan)) => scan.channels.values().map(|(c, n)| info(c, *n)).collect(),
-            (None, None) => Vec::new(),
+            (None, scan) => scan.channels.values().map(|(c, n)| info(c, *n)).collect(),
         };
         topics.sort_by(|a, b| a.topic.cmp(&b.topic));
         topics
@@ -464,7 +536,7 @@ impl Recording {
 
     pub fn info(&self) -> Info {
         let (message_count, time_range_ns, chunk_count, compression) =
-            match (&self.summary, &self.scan) {
+            match (self.summary_trusted(), &self.scan) {
                 (Some(s), _) => {
                     let stats = s.stats.as_ref();
                     let count = stats.map_or(0, |st| st.message_count);
@@ -481,8 +553,13 @@ impl Recording {
                     comp.dedup();
                     (count, range, Some(s.chunk_indexes.len()), comp)
                 }
-                (None, Some(scan)) => (scan.message_count, scan.time_range, None, Vec::new()),
-                (None, None) => (0, None, None, Vec::new()),
+                (None, scan) => (
+                    scan.message_count,
+                    scan.time_range,
+                    Some(scan.chunks.len() + scan.damaged.len())
+                        .filter(|_| self.summary.is_some() || !scan.damaged.is_empty()),
+                    scan.compression.clone(),
+                ),
             };
         Info {
             path: self.path.clone(),
@@ -495,15 +572,22 @@ impl Recording {
             chunk_count,
             compression,
             topics: self.topics(),
+            damaged: self.scan.damaged.clone(),
         }
+    }
+
+    /// The summary, where it agrees with the data and nothing was lost.
+    fn summary_trusted(&self) -> Option<&mcap::Summary> {
+        self.summary
+            .as_ref()
+            .filter(|_| self.health == Health::Complete && self.scan.damaged.is_empty())
     }
 }
 
 /// Streams a recording's messages; see [`Recording::messages`].
 pub struct Messages {
-    inner: mcap::io::MessageReader<BufReader<File>>,
+    inner: Walker,
     path: PathBuf,
-    size: u64,
     done: bool,
 }
 
@@ -514,15 +598,21 @@ impl Iterator for Messages {
         if self.done {
             return None;
         }
-        match self.inner.next()? {
-            Ok(m) => Some(Ok(m)),
-            Err(source) => {
-                self.done = true;
-                Some(Err(ReadError::Truncated {
-                    path: self.path.clone(),
-                    size: self.size,
-                    cause: source,
-                }))
+        loop {
+            match self.inner.next() {
+                Some(Item::Message(m)) => return Some(Ok(m)),
+                Some(Item::Chunk { .. } | Item::Damaged(_)) => {}
+                None => {
+                    self.done = true;
+                    return match self.inner.end() {
+                        Some(End::Truncated { at, reason }) => Some(Err(ReadError::Truncated {
+                            path: self.path.clone(),
+                            at: *at,
+                            reason: reason.clone(),
+                        })),
+                        _ => None,
+                    };
+                }
             }
         }
     }

@@ -172,6 +172,18 @@ pub fn load(rec: &Recording, sel: &Selection) -> Result<Loaded, ReplayError> {
             want.join(" or ")
         )));
     }
+    if !rec.damaged().is_empty() {
+        let lost: Vec<String> = rec.damaged().iter().map(|d| d.to_string()).collect();
+        let damaged = format!(
+            "{} damaged range(s) skipped, the chunks around them kept: {}",
+            lost.len(),
+            lost.join("; ")
+        );
+        warning = Some(match warning {
+            Some(w) => format!("{damaged}; {w}"),
+            None => damaged,
+        });
+    }
     Ok(Loaded { items, warning })
 }
 

@@ -27,8 +27,15 @@ use sketchgrasp_model::{
 pub enum ImageEncodeError {
     #[error(transparent)]
     Graph(#[from] crate::gcn::GraphError),
+    // The cause is in the message, not a `source()` too: {:#} would print it twice.
     #[error("sketch CNN: {0}")]
-    Shape(#[from] ShapeError),
+    Shape(ShapeError),
+}
+
+impl From<ShapeError> for ImageEncodeError {
+    fn from(e: ShapeError) -> Self {
+        Self::Shape(e)
+    }
 }
 
 /// The image variant (see the module docs).

@@ -131,6 +131,18 @@ pub fn pipeline_graph(
     sketch_source_args: &[String],
     clean_stale_shm: bool,
 ) -> String {
+    pipeline_graph_with(node, prefix, sketch_source_args, clean_stale_shm, false)
+}
+
+/// [`pipeline_graph`], with the sketch source restarted on failure too when `source_restarts`
+/// (the fault tests kill every node).
+pub fn pipeline_graph_with(
+    node: &str,
+    prefix: &str,
+    sketch_source_args: &[String],
+    clean_stale_shm: bool,
+    source_restarts: bool,
+) -> String {
     let (w, h) = (WIDTH.to_string(), HEIGHT.to_string());
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let stages: [(&str, Vec<String>, &str, &str); 6] = [
@@ -181,10 +193,13 @@ pub fn pipeline_graph(
             .iter()
             .map(|a| quote(a))
             .collect();
-        let policy = if name == "sketch-source" {
-            "restart = \"never\"\nafter = [\"camera\", \"sketch-encoder\", \"image-encoder\", \"grasp-detector\", \"grasp-executor\"]\n"
-        } else {
-            "restart = \"on-failure\"\nrestart_delay_s = 0.2\nmax_restarts = 3\nrestart_window_s = 60.0\n"
+        let restarts =
+            "restart = \"on-failure\"\nrestart_delay_s = 0.2\nmax_restarts = 3\nrestart_window_s = 60.0\n";
+        let after = "after = [\"camera\", \"sketch-encoder\", \"image-encoder\", \"grasp-detector\", \"grasp-executor\"]\n";
+        let policy = match (name, source_restarts) {
+            ("sketch-source", false) => format!("restart = \"never\"\n{after}"),
+            ("sketch-source", true) => format!("{restarts}{after}"),
+            _ => restarts.to_string(),
         };
         out += &format!(
             "\n[[node]]\nname = \"{name}\"\nexecutable = {}\nargs = [{}]\n{policy}inputs = [{inputs}]\noutputs = [{outputs}]\nready = {{ log_line = \"{name} ready\", timeout_s = 120.0 }}\n",

@@ -257,6 +257,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let interval =
         (!args.lockstep && args.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / args.fps));
     let mut failure = None;
+    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
+    rt.announce_ready();
     rt.run(&[queries.wait()], interval, |wake| {
         match wake {
             Wake::Input(_) => loop {
@@ -298,7 +300,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     return Flow::Stop;
                 }
             }
-            Wake::PeerDied(_) | Wake::Deadline(_) => {}
+            Wake::PeerDied(_) | Wake::Deadline(_) | Wake::PeerReady => {}
         }
         Flow::Continue
     })?;

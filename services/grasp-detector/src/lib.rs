@@ -110,6 +110,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut held = None;
     let (mut in_place, mut copied, mut frames) = (0u64, 0u64, 0u64);
     let shm_tag = format!("/dev/shm/{}", args.common.prefix);
+    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
+    rt.announce_ready();
     rt.run(&[maps.wait(), sketches.wait()], None, |wake| {
         match wake {
             Wake::Input(1) => {

@@ -277,6 +277,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     type FrameSample = iceoryx2::sample::Sample<iceoryx2::service::ipc::Service, [u8], Header>;
     let mut held: VecDeque<FrameSample> = VecDeque::new();
     let mut last_source = None;
+    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
+    rt.announce_ready();
     rt.run(&[frames.wait(), detections.wait()], None, |wake| {
         match wake {
             Wake::Input(0) => {

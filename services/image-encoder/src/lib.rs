@@ -13,7 +13,7 @@
 use anyhow::{bail, Context};
 use faer::Par;
 use sketchgrasp_detector::network::normalize_views_into;
-use sketchgrasp_detector::resize::fit_frame;
+use sketchgrasp_detector::resize::{check_fitted, fit_frame, input_size_for};
 use sketchgrasp_ipc_types::{names, split_frame, Header, Stage, TensorMeta};
 use sketchgrasp_model::{Nhwc, Tensor, TensorView, TensorViewMut};
 use sketchgrasp_service_runtime::{
@@ -84,6 +84,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     // The normalised input is reused across frames: no allocation per frame at a fixed size.
     let mut input = Tensor::zeros(Nhwc::new(views, stride, stride, 3));
+    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
+    rt.announce_ready();
     rt.run(&[frames.wait()], None, |wake| {
         if wake != Wake::Input(0) {
             return Flow::Continue;
@@ -107,6 +109,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let header = *frame.user_header();
             let (fw, fh) = check_frame(&header, frame.payload().len())?;
             let (rgb, _) = split_frame(frame.payload(), fw, fh)?;
+            // Checked before resizing: a frame of an extreme aspect ratio would otherwise
+            // allocate its resized copy before the shared-memory size check below.
+            check_fitted(&cfg, fw, fh)?;
+            let (w, h) = input_size_for(&cfg, fw, fh);
+            if w > max_w || h > max_h {
+                bail!(
+                    "frame {} ({fw}x{fh}) runs at {w}x{h}, the service is sized for \
+                     {max_w}x{max_h}; restart with --max-width/--max-height",
+                    header.seq
+                );
+            }
             let (rgb, (w, h)) = fit_frame(&cfg, rgb, fw, fh);
             let in_shape = Nhwc::new(views, h, w, 3);
             if input.shape() != in_shape {

@@ -318,7 +318,7 @@ pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
         let result = match wake {
             Wake::Input(i) => record(&ports[i], &mut writer),
             Wake::Tick => writer.flush().map_err(Into::into),
-            Wake::PeerDied(_) | Wake::Deadline(_) => Ok(()),
+            Wake::PeerDied(_) | Wake::Deadline(_) | Wake::PeerReady => Ok(()),
         };
         match result {
             Ok(()) => Flow::Continue,

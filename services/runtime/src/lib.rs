@@ -24,13 +24,16 @@
 //! .unwrap();
 //! ```
 
+use std::cell::RefCell;
 use std::fmt::Debug;
+use std::rc::{Rc, Weak};
 use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use sketchgrasp_ipc_types::{self as types, Header, Qos};
@@ -108,6 +111,40 @@ macro_rules! log {
 pub struct Runtime {
     node: Node<ipc::Service>,
     name: String,
+    /// [`types::GRAPH_READY`]: `None` when the run already has its maximum of nodes on it (the
+    /// service then works without ready events).
+    ready: Option<Ready>,
+    /// This process's outputs, re-announced to new subscribers when a peer becomes ready.
+    outputs: RefCell<Vec<(Weak<dyn UpdateConnections>, Weak<Notifier<ipc::Service>>)>>,
+}
+
+struct Ready {
+    listener: Listener<ipc::Service>,
+    /// Created by [`Runtime::announce_ready`]; only stages announce.
+    notifier: RefCell<Option<Notifier<ipc::Service>>>,
+    factory: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+}
+
+fn open_ready(node: &Node<ipc::Service>) -> Result<Ready, String> {
+    let name = ServiceName::new(types::GRAPH_READY).map_err(|e| format!("{e:?}"))?;
+    let factory = node
+        .service_builder(&name)
+        .event()
+        .max_notifiers(types::GRAPH_MAX_NODES)
+        .max_listeners(types::GRAPH_MAX_NODES)
+        .event_id_max_value(types::EVENT_ID_MAX)
+        .notifier_dead_event(EventId::new(types::EVENT_PEER_DEAD))
+        .open_or_create()
+        .map_err(|e| format!("{e:?}"))?;
+    let listener = factory
+        .listener_builder()
+        .create()
+        .map_err(|e| format!("{e:?}"))?;
+    Ok(Ready {
+        listener,
+        notifier: RefCell::new(None),
+        factory,
+    })
 }
 
 /// The iceoryx2 config for a run prefix: every file the run creates starts with it, so parallel
@@ -179,8 +216,8 @@ macro_rules! pubsub_builder {
 
 /// A publisher and the notifier that wakes its subscribers.
 pub struct Output<P: Debug + IceoryxSend + ?Sized + 'static> {
-    pub publisher: Publisher<ipc::Service, P, Header>,
-    pub notifier: Notifier<ipc::Service>,
+    pub publisher: Rc<Publisher<ipc::Service, P, Header>>,
+    pub notifier: Rc<Notifier<ipc::Service>>,
     pub service: &'static str,
 }
 
@@ -222,6 +259,30 @@ impl<P: Debug + IceoryxSend + ?Sized> Input<P> {
     }
 }
 
+impl<P: Debug + ZeroCopySend + Copy + 'static> Input<P> {
+    /// Drains the subscriber and returns a copy of the newest sample (header and payload), or
+    /// `None` when nothing waits. Each sample is released before the next is received, so this
+    /// works with one borrowed sample per subscriber; holding the previous sample while asking
+    /// for the next fails with `ExceedsMaxBorrows` once two samples wait (a restarted
+    /// subscriber finds the history sample and the newest one).
+    pub fn receive_newest(&self) -> Result<Option<(Header, P)>, RuntimeError> {
+        let mut newest = None;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(s)) => newest = Some((*s.user_header(), *s.payload())),
+                Ok(None) => return Ok(newest),
+                Err(e) => {
+                    return Err(RuntimeError::Io {
+                        service: self.service.to_string(),
+                        what: "receive",
+                        detail: format!("{e:?}"),
+                    })
+                }
+            }
+        }
+    }
+}
+
 /// A listener the loop waits on, with an optional deadline.
 pub struct Attach<'a> {
     pub listener: &'a Listener<ipc::Service>,
@@ -239,6 +300,9 @@ pub enum Wake {
     Deadline(usize),
     /// The loop's interval elapsed.
     Tick,
+    /// A stage of the run announced that it is ready (it started or restarted); this process's
+    /// outputs have already re-delivered their history to it.
+    PeerReady,
 }
 
 /// What the callback wants next.
@@ -281,10 +345,64 @@ impl Runtime {
                 cleaned.cleanups
             );
         }
+        let ready = match open_ready(&node) {
+            Ok(r) => Some(r),
+            Err(e) => {
+                log!(node_name, "no ready events ({}): {e}", types::GRAPH_READY);
+                None
+            }
+        };
         Ok(Self {
             node,
             name: node_name.to_string(),
+            ready,
+            outputs: RefCell::new(Vec::new()),
         })
+    }
+
+    /// Tells the run's other nodes that this stage is ready (call once its ports exist, before
+    /// [`Runtime::run`]): each re-delivers its outputs' history to the new subscribers, and the
+    /// lock-step sketch source re-triggers a frame that a crash lost.
+    pub fn announce_ready(&self) {
+        let Some(ready) = &self.ready else { return };
+        let mut slot = ready.notifier.borrow_mut();
+        if slot.is_none() {
+            match ready.factory.notifier_builder().create() {
+                Ok(n) => *slot = Some(n),
+                Err(e) => {
+                    log!(self.name, "cannot announce readiness: {e:?}");
+                    return;
+                }
+            }
+        }
+        if let Some(n) = slot.as_ref() {
+            if let Err(e) = n.notify_with_custom_event_id(EventId::new(types::EVENT_SAMPLE)) {
+                log!(self.name, "cannot announce readiness: {e:?}");
+            }
+        }
+        // Our own announcement is not news to us.
+        let _ = ready.listener.try_wait(|_| {});
+    }
+
+    /// Re-delivers every output's history to subscribers that appeared since its last send, and
+    /// wakes them.
+    fn redeliver(&self) {
+        self.outputs.borrow_mut().retain(|(publisher, notifier)| {
+            let (Some(p), Some(n)) = (publisher.upgrade(), notifier.upgrade()) else {
+                return false;
+            };
+            if p.update_connections().is_ok() {
+                let _ = n.notify_with_custom_event_id(EventId::new(types::EVENT_SAMPLE));
+            }
+            true
+        });
+    }
+
+    fn register<P: Debug + IceoryxSend + ?Sized + 'static>(&self, out: &Output<P>) {
+        let publisher: Rc<dyn UpdateConnections> = out.publisher.clone();
+        self.outputs
+            .borrow_mut()
+            .push((Rc::downgrade(&publisher), Rc::downgrade(&out.notifier)));
     }
 
     pub fn node(&self) -> &Node<ipc::Service> {
@@ -310,11 +428,13 @@ impl Runtime {
             .notifier_builder()
             .create()
             .map_err(|e| port_err(service, "notifier", e))?;
-        Ok(Output {
-            publisher,
-            notifier,
+        let out = Output {
+            publisher: Rc::new(publisher),
+            notifier: Rc::new(notifier),
             service,
-        })
+        };
+        self.register(&out);
+        Ok(out)
     }
 
     /// A publisher of a slice payload, every slot statically allocated at `max_len` elements:
@@ -336,11 +456,13 @@ impl Runtime {
             .notifier_builder()
             .create()
             .map_err(|e| port_err(service, "notifier", e))?;
-        Ok(Output {
-            publisher,
-            notifier,
+        let out = Output {
+            publisher: Rc::new(publisher),
+            notifier: Rc::new(notifier),
             service,
-        })
+        };
+        self.register(&out);
+        Ok(out)
     }
 
     /// A subscriber of a fixed-size payload.
@@ -417,11 +539,34 @@ impl Runtime {
             ),
             None => None,
         };
-        let mut stopped = false;
-        let result = waitset.wait_and_process(|id| {
+        let ready_guard = match &self.ready {
+            Some(r) => Some(
+                waitset
+                    .attach_notification(&r.listener)
+                    .map_err(|e| RuntimeError::WaitSet(format!("{e:?}")))?,
+            ),
+            None => None,
+        };
+        let mut process = |id: WaitSetAttachmentId<ipc::Service>| {
             let mut flow = Flow::Continue;
+            if let (Some(g), Some(r)) = (&ready_guard, &self.ready) {
+                if id.has_event_from(g) {
+                    let (mut announced, mut died) = (false, false);
+                    let _ = r.listener.try_wait(|e| match e.id.as_value() {
+                        types::EVENT_PEER_DEAD => died = true,
+                        _ => announced = true,
+                    });
+                    if died {
+                        self.node.try_cleanup_dead_nodes();
+                    }
+                    if announced {
+                        self.redeliver();
+                        flow = on_wake(Wake::PeerReady);
+                    }
+                }
+            }
             if let Some(t) = &tick {
-                if id.has_event_from(t) {
+                if flow == Flow::Continue && id.has_event_from(t) {
                     flow = on_wake(Wake::Tick);
                 }
             }
@@ -447,19 +592,21 @@ impl Runtime {
                 }
             }
             if flow == Flow::Stop {
-                stopped = true;
                 CallbackProgression::Stop
             } else {
                 CallbackProgression::Continue
             }
-        });
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
-                Ok(Exit::Signal)
+        };
+        loop {
+            match waitset.wait_and_process(&mut process) {
+                Ok(WaitSetRunResult::TerminationRequest) => return Ok(Exit::Signal),
+                // Another signal interrupted the wait (SIGCONT after SIGSTOP, a child's SIGCHLD):
+                // not a request to stop. SIGINT/SIGTERM are seen by the next call, which checks
+                // for them first and returns TerminationRequest.
+                Ok(WaitSetRunResult::Interrupt) => {}
+                Ok(_) => return Ok(Exit::Stopped),
+                Err(e) => return Err(RuntimeError::WaitSet(format!("{e:?}"))),
             }
-            Ok(_) if stopped => Ok(Exit::Stopped),
-            Ok(_) => Ok(Exit::Stopped),
-            Err(e) => Err(RuntimeError::WaitSet(format!("{e:?}"))),
         }
     }
 }
@@ -486,6 +633,30 @@ pub fn remove_run_leftovers(prefix: &str) -> Result<(), RuntimeError> {
         },
     )?;
     Ok(())
+}
+
+/// [`remove_run_leftovers`] for a process that joined a run (a recorder, a replayer): removes
+/// the management segment only when no node of the prefix is alive (dead ones are cleaned
+/// first), so the last process of a run leaves nothing behind. Returns whether it removed it.
+pub fn remove_run_leftovers_if_unused(prefix: &str) -> Result<bool, RuntimeError> {
+    let config = config_for_prefix(prefix)?;
+    let mut alive = 0usize;
+    let listed = Node::<ipc::Service>::list(&config, |state| {
+        match state {
+            NodeState::Dead(view) => {
+                if view.try_remove_stale_resources().is_err() {
+                    alive += 1; // not cleaned: treat as in use
+                }
+            }
+            _ => alive += 1,
+        }
+        CallbackProgression::Continue
+    });
+    if listed.is_err() || alive > 0 {
+        return Ok(false);
+    }
+    remove_run_leftovers(prefix)?;
+    Ok(true)
 }
 
 /// Files of a run still on disk: shared memory in `/dev/shm` and iceoryx2's node and service
@@ -631,6 +802,76 @@ mod tests {
         drop((out, inp, rt));
         remove_run_leftovers(&prefix).unwrap();
         assert_eq!(run_leftovers(&prefix), Vec::<std::path::PathBuf>::new());
+    }
+
+    /// A subscriber allowed one borrowed sample, with several samples waiting (what a
+    /// restarted sketch encoder finds: the history sample and newer queries).
+    #[test]
+    fn receive_newest_drains_more_samples_than_may_be_borrowed() {
+        use sketchgrasp_ipc_types::SketchQuery;
+        let prefix = unique_prefix("newest");
+        let rt = Runtime::new(&prefix, "test").unwrap();
+        let out = rt.output::<SketchQuery>(names::SKETCH_QUERY).unwrap();
+        let inp = rt.input::<SketchQuery>(names::SKETCH_QUERY).unwrap();
+        assert_eq!(qos_of(names::SKETCH_QUERY).unwrap().borrowed, 1);
+        for id in 1..=3u64 {
+            let mut s = out.publisher.loan_uninit().unwrap();
+            s.user_header_mut().seq = id;
+            let q = SketchQuery {
+                query_id: id,
+                ..SketchQuery::default()
+            };
+            s.write_payload(q).send().unwrap();
+        }
+        let (h, q) = inp.receive_newest().unwrap().expect("samples wait");
+        assert_eq!((h.seq, q.query_id), (3, 3));
+        assert!(inp.receive_newest().unwrap().is_none());
+        drop((out, inp, rt));
+        remove_run_leftovers(&prefix).unwrap();
+    }
+
+    /// A subscriber created after the last send (a restarted stage) gets the history sample as
+    /// soon as it announces itself, not at the publisher's next send, which may never come.
+    #[test]
+    fn a_stage_that_announces_itself_gets_the_history_at_once() {
+        let prefix = unique_prefix("ready");
+        let encoder = Runtime::new(&prefix, "encoder").unwrap();
+        let fs = encoder
+            .slice_output::<f32>(names::SKETCH_FEATURES, 4)
+            .unwrap();
+        let s = fs.publisher.loan_slice_uninit(4).unwrap();
+        let mut s = s.write_from_fn(|i| i as f32);
+        s.user_header_mut().query_id = 5;
+        s.send().unwrap();
+
+        let detector = Runtime::new(&prefix, "detector").unwrap();
+        let inp = detector.slice_input::<f32>(names::SKETCH_FEATURES).unwrap();
+        assert!(
+            inp.subscriber.receive().unwrap().is_none(),
+            "nothing before"
+        );
+        detector.announce_ready();
+        let mut woke = Vec::new();
+        let exit = encoder
+            .run(&[], Some(Duration::from_secs(10)), |w| {
+                woke.push(w);
+                Flow::Stop
+            })
+            .unwrap();
+        assert_eq!((exit, woke), (Exit::Stopped, vec![Wake::PeerReady]));
+        let got = inp
+            .subscriber
+            .receive()
+            .unwrap()
+            .expect("history delivered");
+        assert_eq!(got.user_header().query_id, 5);
+        // ...and the detector was woken for it.
+        let mut events = 0;
+        inp.listener.try_wait(|_| events += 1).unwrap();
+        assert!(events > 0);
+        drop(got);
+        drop((fs, inp, encoder, detector));
+        remove_run_leftovers(&prefix).unwrap();
     }
 
     #[test]

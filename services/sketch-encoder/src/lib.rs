@@ -3,7 +3,8 @@
 //!
 //! Fs is recomputed only when the query id changes (a lock-step source resends the current query
 //! for every frame); the service's history of 1 hands the current Fs to a detector that starts or
-//! restarts later. A malformed query is logged and skipped.
+//! restarts later. A malformed query is logged and answered with the previous query's Fs (tagged
+//! with the new id), so that the detector, which waits for Fs of a frame's query, never stalls.
 
 use anyhow::Context;
 use sketchgrasp_ipc_types::{names, Header, SketchQuery, Stage, TensorMeta};
@@ -45,39 +46,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let out = rt.slice_output::<f32>(names::SKETCH_FEATURES, channels)?;
     log!(NAME, "sketch-encoder ready (C = {channels})");
     let mut last_id = 0u64;
+    // The last sketch encoded: its Fs, category and query id.
+    let mut kept: Option<(Vec<f32>, sketchgrasp_ipc_types::Category, u64)> = None;
+    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
+    rt.announce_ready();
     rt.run(&[queries.wait()], None, |wake| {
         if wake != Wake::Input(0) {
             return Flow::Continue;
         }
-        // Only the newest query matters.
-        let mut newest = None;
-        loop {
-            match queries.subscriber.receive() {
-                Ok(Some(s)) => newest = Some(s),
-                Ok(None) => break,
-                Err(e) => {
-                    log!(NAME, "receiving a query failed: {e:?}");
-                    break;
-                }
+        // Only the newest query matters; each is copied out and released before the next is
+        // received (the service lends one sample per subscriber).
+        let (header, q) = match queries.receive_newest() {
+            Ok(Some(newest)) => newest,
+            Ok(None) => return Flow::Continue,
+            Err(e) => {
+                log!(NAME, "receiving a query failed: {e}");
+                return Flow::Continue;
             }
-        }
-        let Some(sample) = newest else {
-            return Flow::Continue;
         };
         let t = now_ns();
-        let q = sample.payload();
         if q.query_id == last_id {
             return Flow::Continue;
         }
-        let result = (|| -> anyhow::Result<()> {
-            let sketch = query_to_sketch(q)?;
-            let fs = net.encode_sketch(&sketch)?;
+        let publish = |fs: &[f32], category| -> anyhow::Result<()> {
             let s = out.publisher.loan_slice_uninit(channels)?;
-            let mut s = s.write_from_slice(&fs);
+            let mut s = s.write_from_slice(fs);
             let h: &mut Header = s.user_header_mut();
-            *h = *sample.user_header();
+            *h = header;
             h.query_id = q.query_id;
-            h.category = q.category;
+            h.category = category;
             h.tensor = TensorMeta {
                 height: 1,
                 width: 1,
@@ -90,13 +87,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             s.send()?;
             out.notify()?;
             Ok(())
-        })();
-        match result {
-            Ok(()) => {
-                last_id = q.query_id;
-                log!(NAME, "query {} ({:?}) encoded", q.query_id, q.category);
-            }
-            Err(e) => log!(NAME, "query {} skipped: {e:#}", q.query_id),
+        };
+        let encoded = query_to_sketch(&q).and_then(|sketch| Ok(net.encode_sketch(&sketch)?));
+        // Handled once per id: a rejected query is not retried for every frame that carries it.
+        last_id = q.query_id;
+        match encoded {
+            Ok(fs) => match publish(&fs, q.category) {
+                Ok(()) => {
+                    log!(NAME, "query {} ({:?}) encoded", q.query_id, q.category);
+                    kept = Some((fs, q.category, q.query_id));
+                }
+                Err(e) => log!(NAME, "query {}: publishing Fs failed: {e:#}", q.query_id),
+            },
+            // The detector holds frames of a newer query until its Fs comes: answering a rejected
+            // query with the previous sketch's Fs keeps the graph running on the old target.
+            Err(e) => match &kept {
+                Some((fs, category, id)) => {
+                    log!(
+                        NAME,
+                        "query {} rejected: {e:#}; keeping query {id} ({category:?})",
+                        q.query_id
+                    );
+                    if let Err(e) = publish(fs, *category) {
+                        log!(NAME, "query {}: publishing Fs failed: {e:#}", q.query_id);
+                    }
+                }
+                None => log!(
+                    NAME,
+                    "query {} rejected: {e:#}; no earlier query to keep",
+                    q.query_id
+                ),
+            },
         }
         Flow::Continue
     })?;

@@ -231,6 +231,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let schedule = |seq: u64| -> (u64, usize) {
         let round = seq.checked_div(args.every).unwrap_or(0);
         (round + 1, (round % queries.len() as u64) as usize)
+    // What the encoder would refuse is refused here, so that a bad file keeps the old query.
+    let sketch = sketchgrasp_sketch::Sketch::new(
+        s.strokes
+            .iter()
+            .map(|p| sketchgrasp_sketch::Stroke::new(p.clone()))
+            .collect(),
+    );
+    sketch
+        .validate(sketchgrasp_sketch::CoordRange::Real)
+        .with_context(|| format!("sketch {:?}", s.spec))?;
+    if let Some((lo, hi)) = sketch.bounds() {
+        if (hi[0] - lo[0]).max(hi[1] - lo[1]) <= 0.0 {
+            bail!(
+                "sketch {:?}: every point is at the same place (nothing to encode)",
+                s.spec
+            );
+        }
+    }
     };
     // --watch: the live query replaces the schedule; its id grows with every file change.
     let mut live: Option<SketchQuery> = watched.as_ref().map(|_| queries[0]);
@@ -325,6 +343,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         current.category.as_str()
                     ),
                 }
+    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
+    rt.announce_ready();
             }
             Wake::Input(_) => loop {
                 match outcomes.subscriber.receive() {
@@ -387,6 +407,17 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         dir
+            // A stage (re)started: the frame in flight may have died with its predecessor, and
+            // nothing else would move the loop on before the frame timeout. An outcome for it
+            // that still comes triggers nothing (it is older than the new frame).
+            Wake::PeerReady if args.lockstep && more(triggered + 1) => {
+                log!(
+                    NAME,
+                    "a stage announced itself ready: triggering frame {} now",
+                    triggered + 1
+                );
+                trigger = Some(triggered + 1);
+            }
     }
 
     fn stroke_json(word: &str, points: usize) -> String {
@@ -451,3 +482,20 @@ mod tests {
         assert!(parse(&["--watch", "a.json", "--every", "3"]).is_err());
     }
 }
+    #[test]
+    fn a_sketch_the_encoder_would_refuse_is_not_a_query() {
+        let sketch = |strokes: Vec<Vec<[f32; 2]>>| LoadedSketch {
+            spec: "t.json".into(),
+            category: "cup".into(),
+            strokes,
+        };
+        assert!(to_query(1, &sketch(vec![vec![[0.0, 0.0], [3.0, 4.0]]])).is_ok());
+        let err = to_query(2, &sketch(vec![vec![[5.0, 5.0], [5.0, 5.0]]])).unwrap_err();
+        assert!(format!("{err:#}").contains("same place"), "{err:#}");
+        assert!(
+            to_query(2, &sketch(vec![vec![]])).is_err(),
+            "an empty stroke"
+        );
+        assert!(to_query(2, &sketch(vec![vec![[f32::NAN, 0.0]]])).is_err());
+    }
+

@@ -1,0 +1,279 @@
+//! The data section of an MCAP file, record by record, surviving damage: a chunk that does not
+//! decode (a flipped byte fails its CRC, a cut or garbled length, a bad header) is skipped as
+//! one [`Damage`] with its byte range, and reading goes on at the next chunk that decodes; the
+//! chunk indexes are not needed for this, so a damaged summary loses nothing either.
+//!
+//! Only one record is in memory at a time; a record longer than [`MAX_RECORD`] is damage.
+
+use std::borrow::Cow;
+use std::collections::VecDeque;
+use std::fs::File;
+use std::os::unix::fs::FileExt;
+
+use mcap::read::ChannelAccumulator;
+use mcap::records::{op, Record};
+
+/// The longest record read (the recorder writes chunks of a few MiB).
+pub const MAX_RECORD: u64 = 1 << 30;
+
+/// A byte range of a recording that could not be read, and why.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Damage {
+    /// First and one-past-last byte lost.
+    pub start: u64,
+    pub end: u64,
+    pub reason: String,
+}
+
+impl std::fmt::Display for Damage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "bytes {}..{} ({} bytes): {}",
+            self.start,
+            self.end,
+            self.end - self.start,
+            self.reason
+        )
+    }
+}
+
+/// How the data section ended.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum End {
+    /// A data-end or footer record, or the end of the file at a record boundary.
+    Clean { footer: bool },
+    /// The file ends inside a record starting at `at`.
+    Truncated { at: u64, reason: String },
+}
+
+/// One step of the walk.
+pub enum Item {
+    Message(mcap::Message<'static>),
+    /// A chunk start found (its byte offset), decoded or not.
+    Chunk {
+        offset: u64,
+        compression: String,
+    },
+    Damaged(Damage),
+}
+
+pub struct Walker {
+    file: File,
+    size: u64,
+    pos: u64,
+    channels: ChannelAccumulator<'static>,
+    pending: VecDeque<Item>,
+    end: Option<End>,
+}
+
+const RECORD_HEAD: u64 = 9;
+
+impl Walker {
+    /// Starts after the magic bytes; schemas and channels of the summary (when it was readable)
+    /// are known from the start, so a damaged chunk that defined them loses no other chunk.
+    pub fn new(file: File, size: u64, summary: Option<&mcap::Summary>) -> Self {
+        Walker {
+            file,
+            size,
+            pos: mcap::MAGIC.len() as u64,
+            channels: summary
+                .map(ChannelAccumulator::from_summary)
+                .unwrap_or_default(),
+            pending: VecDeque::new(),
+            end: None,
+        }
+    }
+
+    /// How the data ended; `None` until the walk has returned its last item.
+    pub fn end(&self) -> Option<&End> {
+        self.end.as_ref()
+    }
+
+    fn read_at(&self, at: u64, len: u64) -> std::io::Result<Vec<u8>> {
+        let mut buf = vec![0u8; len as usize];
+        self.file.read_exact_at(&mut buf, at)?;
+        Ok(buf)
+    }
+
+    /// The record at `at`: opcode and body, or why it is not readable. `Ok(None)`: it runs past
+    /// the end of the file.
+    fn record_at(&self, at: u64) -> Result<Option<(u8, Vec<u8>)>, String> {
+        if at + RECORD_HEAD > self.size {
+            return Ok(None);
+        }
+        let head = self.read_at(at, RECORD_HEAD).map_err(|e| e.to_string())?;
+        let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
+        if len > MAX_RECORD {
+            return Err(format!(
+                "record length {len} is above the limit of {MAX_RECORD}"
+            ));
+        }
+        if at + RECORD_HEAD + len > self.size {
+            return Ok(None);
+        }
+        let body = self
+            .read_at(at + RECORD_HEAD, len)
+            .map_err(|e| e.to_string())?;
+        Ok(Some((head[0], body)))
+    }
+
+    /// A chunk record's records, all or none: a chunk whose CRC, compression or any record
+    /// fails is damage as a whole.
+    fn chunk_records(body: &[u8]) -> Result<(String, Vec<Record<'static>>), String> {
+        let Record::Chunk { header, data } =
+            mcap::parse_record(op::CHUNK, body).map_err(|e| format!("chunk header: {e}"))?
+        else {
+            return Err("not a chunk".into());
+        };
+        let compression = header.compression.clone();
+        let records = mcap::read::ChunkReader::new(header, &data)
+            .map_err(|e| e.to_string())?
+            .map(|r| r.map(Record::into_owned).map_err(|e| e.to_string()))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok((compression, records))
+    }
+
+    /// Schemas and channels into the accumulator, messages linked to their channels.
+    fn apply(
+        &mut self,
+        records: Vec<Record<'static>>,
+    ) -> Result<Vec<mcap::Message<'static>>, String> {
+        let mut messages = Vec::new();
+        for record in records {
+            match record {
+                Record::Schema { header, data } => self
+                    .channels
+                    .add_schema(header, data)
+                    .map_err(|e| e.to_string())?,
+                Record::Channel(c) => self.channels.add_channel(c).map_err(|e| e.to_string())?,
+                Record::Message { header, data } => {
+                    let channel = self.channels.get(header.channel_id).ok_or_else(|| {
+                        format!(
+                            "a message on channel {}, which no readable record defines",
+                            header.channel_id
+                        )
+                    })?;
+                    messages.push(mcap::Message {
+                        channel,
+                        sequence: header.sequence,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data,
+                    });
+                }
+                Record::Unknown { opcode, .. } => {
+                    return Err(format!("unknown record opcode {opcode:#04x}"))
+                }
+                _ => {}
+            }
+        }
+        Ok(messages)
+    }
+
+    /// The next offset after `from` at which a whole chunk decodes, or `None`.
+    fn resync(&self, from: u64) -> Option<u64> {
+        const WINDOW: u64 = 1 << 20;
+        let mut at = from;
+        while at + RECORD_HEAD <= self.size {
+            let len = WINDOW.min(self.size - at);
+            let buf = self.read_at(at, len).ok()?;
+            for (i, _) in buf.iter().enumerate().filter(|(_, &b)| b == op::CHUNK) {
+                let cand = at + i as u64;
+                if let Ok(Some((op::CHUNK, body))) = self.record_at(cand) {
+                    if Self::chunk_records(&body).is_ok() {
+                        return Some(cand);
+                    }
+                }
+            }
+            at += len;
+        }
+        None
+    }
+
+    /// Reads the next record and queues what it yields.
+    fn step(&mut self) {
+        let at = self.pos;
+        if at >= self.size {
+            self.end = Some(End::Clean { footer: false });
+            return;
+        }
+        let record = self.record_at(at);
+        let (opcode, body) = match record {
+            Ok(Some(r)) => r,
+            Ok(None) | Err(_) => {
+                let reason = match record {
+                    Err(e) => e,
+                    _ => "the record runs past the end of the file".to_string(),
+                };
+                match self.resync(at + 1) {
+                    Some(next) => {
+                        self.pending.push_back(Item::Damaged(Damage {
+                            start: at,
+                            end: next,
+                            reason,
+                        }));
+                        self.pos = next;
+                    }
+                    None => {
+                        self.end = Some(End::Truncated { at, reason });
+                    }
+                }
+                return;
+            }
+        };
+        let next = at + RECORD_HEAD + body.len() as u64;
+        let decoded = match opcode {
+            op::DATA_END | op::FOOTER => {
+                self.end = Some(End::Clean {
+                    footer: opcode == op::FOOTER,
+                });
+                return;
+            }
+            op::CHUNK => {
+                let records = Self::chunk_records(&body);
+                let compression = records.as_ref().map_or(String::new(), |r| r.0.clone());
+                self.pending.push_back(Item::Chunk {
+                    offset: at,
+                    compression,
+                });
+                records.map(|(_, records)| records)
+            }
+            _ => mcap::parse_record(opcode, &body)
+                .map(|r| vec![r.into_owned()])
+                .map_err(|e| e.to_string()),
+        };
+        match decoded.and_then(|records| self.apply(records)) {
+            Ok(messages) => self.pending.extend(messages.into_iter().map(Item::Message)),
+            Err(reason) => {
+                let what = if opcode == op::CHUNK {
+                    "chunk".to_string()
+                } else {
+                    format!("record {opcode:#04x}")
+                };
+                self.pending.push_back(Item::Damaged(Damage {
+                    start: at,
+                    end: next,
+                    reason: format!("{what} does not decode: {reason}"),
+                }));
+            }
+        }
+        self.pos = next;
+    }
+}
+
+impl Iterator for Walker {
+    type Item = Item;
+
+    fn next(&mut self) -> Option<Item> {
+        loop {
+            if let Some(item) = self.pending.pop_front() {
+                return Some(item);
+            }
+            if self.end.is_some() {
+                return None;
+            }
+            self.step();
+        }
+    }
+}
