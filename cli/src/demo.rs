@@ -148,7 +148,8 @@ fn run_service(name: &str, args: &[String]) -> anyhow::Result<()> {
 
 /// How the graph's nodes are started.
 pub enum Launch {
-    /// `sketchgrasp-camera`, ... found next to the launcher (the standalone graph files).
+    /// `sketchgrasp demo --service camera -- ...` with `sketchgrasp` found next to the launcher
+    /// (the standalone graph files: the one binary the README's build makes).
     Binaries,
     /// `EXE demo --service camera -- ...` (what `sketchgrasp demo` uses).
     MultiCall(PathBuf),
@@ -286,7 +287,7 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
     };
     let mut out = String::from(
         "# The demo graph: synthetic camera, built-in sketches, the network, the simulated robot.\n\
-         # `sketchgrasp launch launch/demo.toml` runs it from the service binaries;\n\
+         # `sketchgrasp launch launch/demo.toml` runs each service through the `sketchgrasp` binary;\n\
          # `sketchgrasp demo` writes the same graph with its own flags.\n\n[graph]\nname = \"demo\"\n",
     );
     out += &format!("prefix = \"{}\"\n", prefix.unwrap_or("auto"));
@@ -298,7 +299,10 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
     }
     for (name, node_args, inputs, outputs, ready, extra) in nodes {
         let (exe, mut argv) = match launch {
-            Launch::Binaries => (format!("sketchgrasp-{name}"), vec![]),
+            Launch::Binaries => (
+                "sketchgrasp".to_string(),
+                s(&["demo", "--service", name, "--"]),
+            ),
             Launch::MultiCall(exe) => (
                 exe.display().to_string(),
                 s(&["demo", "--service", name, "--"]),

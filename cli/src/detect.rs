@@ -78,9 +78,7 @@ fn load_network(args: &Args) -> Result<Network> {
 
 pub fn run(args: Args) -> Result<()> {
     let par = sketchgrasp_model::ops::par_threads(args.threads);
-    let image = image::open(&args.image)
-        .with_context(|| format!("reading image {}", args.image.display()))?
-        .to_rgb8();
+    let image = load_image(&args.image)?;
     let (width, height) = (image.width() as usize, image.height() as usize);
     let sketch = load_one(&args.sketch, Format::Auto, &Selector::Index(args.index))
         .with_context(|| format!("reading sketch {}", args.sketch.display()))?;
@@ -122,6 +120,46 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The largest image side `detect` decodes, and the most bytes the decoder may allocate.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+const MAX_IMAGE_ALLOC: u64 = 1 << 30;
+
+/// Reads a PNG or JPEG whole: a JPEG without its end-of-image marker (a cut file, which the
+/// decoder would fill with grey) and images above [`MAX_IMAGE_SIDE`] are refused by name. The
+/// decoder's error is part of the message, not a `source()` (it would print twice).
+pub fn load_image(path: &Path) -> Result<image::RgbImage> {
+    let name = path.display();
+    let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("reading image {name}: {e}"))?;
+    let format = image::guess_format(&bytes)
+        .map_err(|e| anyhow::anyhow!("reading image {name}: {e} (PNG or JPEG expected)"))?;
+    if format == image::ImageFormat::Jpeg && !jpeg_is_complete(&bytes) {
+        bail!(
+            "reading image {name}: the JPEG is truncated ({} bytes, no end-of-image marker after \
+             its last scan)",
+            bytes.len()
+        );
+    }
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(&bytes), format);
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    limits.max_alloc = Some(MAX_IMAGE_ALLOC);
+    reader.limits(limits);
+    let image = reader.decode().map_err(|e| {
+        anyhow::anyhow!("reading image {name}: {e} (at most {MAX_IMAGE_SIDE} pixels a side)")
+    })?;
+    Ok(image.to_rgb8())
+}
+
+/// Whether a JPEG has an end-of-image marker (FF D9) after the start of its last scan (FF DA):
+/// entropy-coded data escapes every FF, so a marker there is real; an EXIF thumbnail's EOI
+/// comes before the main image's scans.
+fn jpeg_is_complete(bytes: &[u8]) -> bool {
+    let last_scan = bytes.windows(2).rposition(|w| w == [0xFF, 0xDA]);
+    let last_eoi = bytes.windows(2).rposition(|w| w == [0xFF, 0xD9]);
+    matches!((last_scan, last_eoi), (Some(s), Some(e)) if e > s)
+}
+
 /// Draws each grasp as a rotated rectangle: the jaws (the two sides across the closing axis) in
 /// red, the opening sides in green; the best grasp is drawn last, on top, and thicker.
 pub fn draw_grasps(img: &mut image::RgbImage, grasps: &[Grasp]) {
@@ -153,5 +191,58 @@ fn draw_line(img: &mut image::RgbImage, a: [f32; 2], b: [f32; 2], colour: [u8; 3
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn jpeg() -> Vec<u8> {
+        let img =
+            image::RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8 * 4, y as u8 * 5, 90]));
+        let mut out = Vec::new();
+        image::DynamicImage::ImageRgb8(img)
+            .write_to(
+                &mut std::io::Cursor::new(&mut out),
+                image::ImageFormat::Jpeg,
+            )
+            .unwrap();
+        out
+    }
+
+    #[test]
+    fn a_jpeg_cut_in_half_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let whole = dir.path().join("whole.jpg");
+        let bytes = jpeg();
+        std::fs::write(&whole, &bytes).unwrap();
+        assert_eq!(load_image(&whole).unwrap().dimensions(), (64, 48));
+        let half = dir.path().join("half.jpg");
+        std::fs::write(&half, &bytes[..bytes.len() / 2]).unwrap();
+        let err = format!("{:#}", load_image(&half).unwrap_err());
+        assert!(
+            err.contains("truncated") && err.contains("half.jpg"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_bad_png_is_named_once_and_a_huge_one_by_its_limit() {
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("bad.png");
+        std::fs::write(&bad, b"\x89PNG\r\n\x1a\nnot really").unwrap();
+        let err = format!("{:#}", load_image(&bad).unwrap_err());
+        assert!(err.contains("bad.png"), "{err}");
+        // The decoder's message appears once: no "X: X" from a chained source.
+        let tail = err.rsplit(": ").next().unwrap();
+        assert_eq!(err.matches(tail).count(), 1, "{err}");
+
+        let tall = dir.path().join("tall.png");
+        image::RgbImage::new(1, MAX_IMAGE_SIDE + 1)
+            .save(&tall)
+            .unwrap();
+        let err = format!("{:#}", load_image(&tall).unwrap_err());
+        assert!(err.contains("16384"), "{err}");
     }
 }

@@ -13,10 +13,13 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let files = sketchgrasp_recorder::run(&sketchgrasp_recorder::Args {
-        prefix: args.prefix,
+        prefix: args.prefix.clone(),
         name: "recorder".into(),
         record: args.record,
-    })?;
+    });
+    // The last process of a run removes what iceoryx2 keeps per prefix.
+    sketchgrasp_service_runtime::remove_run_leftovers_if_unused(&args.prefix)?;
+    let files = files?;
     for f in files {
         println!("wrote {}", f.display());
     }

@@ -72,8 +72,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             loaded.items.len()
         );
     }
-    let replayer = Replayer::new(&args.prefix, &loaded.items, args.max_speed)?;
-    let stats = replayer.run(
+    let stats = Replayer::new(&args.prefix, &loaded.items, args.max_speed)?.run(
         &loaded.items,
         &ReplayOptions {
             rate: args.rate,
@@ -81,7 +80,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             max_speed: args.max_speed,
             ack_timeout: Duration::from_secs_f64(args.ack_timeout),
         },
-    )?;
+    );
+    // The replayer's node is gone: the last process of a run removes what iceoryx2 keeps.
+    sketchgrasp_service_runtime::remove_run_leftovers_if_unused(&args.prefix)?;
+    let stats = stats?;
     println!(
         "replayed {} frames and {} queries ({} pass(es){})",
         stats.frames,

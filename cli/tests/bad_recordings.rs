@@ -8,7 +8,7 @@ use std::process::{Command, Output};
 use sketchgrasp_recording::model::{CameraFrame, Header, SketchQuery};
 use sketchgrasp_recording::schemas;
 use sketchgrasp_recording::writer::{McapWriter, WriterOptions};
-use sketchgrasp_service_runtime::{remove_run_leftovers, run_leftovers};
+use sketchgrasp_service_runtime::run_leftovers;
 
 const EXE: &str = env!("CARGO_BIN_EXE_sketchgrasp");
 const FRAMES: u64 = 30;
@@ -116,9 +116,35 @@ fn replay(file: &Path, extra: &[&str], tag: &str) -> (bool, String, String) {
     let mut args = vec!["replay", f, "--prefix", &prefix, "--rate", "1000"];
     args.extend(extra);
     let out = sketchgrasp(&args);
-    remove_run_leftovers(&prefix).unwrap();
+    // `replay` is the run's only process: it leaves nothing behind by itself.
     assert_eq!(run_leftovers(&prefix), Vec::<PathBuf>::new());
     out
+}
+
+#[test]
+fn a_flipped_byte_loses_one_chunk_which_info_and_replay_name() {
+    let dir = TempDir::new("flip");
+    let full = write(&dir.path().join("full.mcap"), true);
+    let mut bytes = std::fs::read(&full).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x10;
+    let flipped = dir.path().join("flipped.mcap");
+    std::fs::write(&flipped, &bytes).unwrap();
+
+    let (ok, out, err) = sketchgrasp(&["info", flipped.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(out.contains("damaged") && out.contains("bytes "), "{out}");
+
+    let (ok, out, err) = replay(&flipped, &[], "flip");
+    assert!(ok, "{err}");
+    assert!(err.contains("damaged range(s) skipped"), "{err}");
+    let frames: u64 = out
+        .split_whitespace()
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no frame count in {out:?}"));
+    // One chunk lost, the frames after it replayed.
+    assert!(frames > FRAMES / 2 && frames < FRAMES, "{out}");
 }
 
 #[test]

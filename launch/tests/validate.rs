@@ -366,3 +366,25 @@ fn empty_graph_and_unreadable_file() {
         other => panic!("expected a read error, got {other:?}"),
     }
 }
+
+/// The shipped graph files need only what the README's build makes: the `sketchgrasp` binary
+/// (each service through `sketchgrasp demo --service NAME -- ARGS`), no per-service binaries.
+#[test]
+fn the_shipped_graph_files_run_every_service_through_the_sketchgrasp_binary() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let exe = dir.path().join("sketchgrasp");
+    std::fs::write(&exe, "#!/bin/sh\nexit 0\n").expect("write");
+    std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    for file in ["demo.toml", "robot.toml"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+        let text = std::fs::read_to_string(&path).expect("read the graph file");
+        let context = PlanContext {
+            origin: file.into(),
+            graph_dir: path.parent().unwrap().to_path_buf(),
+            launcher_dir: Some(dir.path().to_path_buf()),
+            path: None,
+        };
+        let plan = Plan::parse(&text, &context);
+        assert!(plan.is_ok(), "{file}: {:?}", plan.err());
+    }
+}

@@ -556,8 +556,8 @@ impl Recording {
                 (None, scan) => (
                     scan.message_count,
                     scan.time_range,
-                    Some(scan.chunks.len() + scan.damaged.len())
-                        .filter(|_| self.summary.is_some() || !scan.damaged.is_empty()),
+                    (self.summary.is_some() || !scan.damaged.is_empty())
+                        .then_some(scan.chunks.len() + scan.damaged.len()),
                     scan.compression.clone(),
                 ),
             };

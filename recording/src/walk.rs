@@ -5,7 +5,6 @@
 //!
 //! Only one record is in memory at a time; a record longer than [`MAX_RECORD`] is damage.
 
-use std::borrow::Cow;
 use std::collections::VecDeque;
 use std::fs::File;
 use std::os::unix::fs::FileExt;

@@ -68,11 +68,8 @@ impl Watch<'_> {
         self.lines
             .iter()
             .rev()
-            .find_map(|(_, l)| {
-                l.starts_with(&prefix)
-                    .then(|| Launched::parse_started_pid(l))
-                    .flatten()
-            })
+            .filter(|(_, l)| l.starts_with(&prefix))
+            .find_map(|(_, l)| Launched::parse_started_pid(l))
             .unwrap_or_else(|| panic!("no pid for {node}"))
     }
 
@@ -132,10 +129,11 @@ fn lost_frames(w: &Watch<'_>, t: Instant) -> u64 {
         .collect();
     after.sort_unstable();
     after.dedup();
-    let Some(&last) = after.iter().take(4).last() else {
+    let first = &after[..after.len().min(4)];
+    let Some(&last) = first.last() else {
         return 0;
     };
-    (last - before) - after.iter().take(4).count() as u64
+    (last - before) - first.len() as u64
 }
 
 #[test]

@@ -115,8 +115,11 @@ pub struct Runtime {
     /// service then works without ready events).
     ready: Option<Ready>,
     /// This process's outputs, re-announced to new subscribers when a peer becomes ready.
-    outputs: RefCell<Vec<(Weak<dyn UpdateConnections>, Weak<Notifier<ipc::Service>>)>>,
+    outputs: RefCell<Vec<Registered>>,
 }
+
+/// An output as the runtime keeps it: weak, so that dropping the output drops its ports.
+type Registered = (Weak<dyn UpdateConnections>, Weak<Notifier<ipc::Service>>);
 
 struct Ready {
     listener: Listener<ipc::Service>,
