@@ -14,6 +14,7 @@ mod model_dir;
 mod record;
 mod replay;
 mod sketch;
+mod station;
 mod train;
 mod world;
 
@@ -31,6 +32,8 @@ struct Cli {
 enum Command {
     /// Run the whole process graph on the shipped model and synthetic scenes.
     Demo(demo::Args),
+    /// Run the graph with the operator's station: draw the query in a browser, watch it live.
+    Station(station::Args),
     /// Detect sketch-conditioned grasps in one image.
     Detect(detect::Args),
     /// Inspect and encode sketches.
@@ -62,6 +65,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo::run(args),
+        Command::Station(args) => station::run(args),
         Command::Detect(args) => detect::run(args),
         Command::Sketch(cmd) => sketch::run(cmd),
         Command::World(cmd) => world::run(cmd),

@@ -27,6 +27,8 @@ pub const TOPIC_IMAGE: &str = "/camera/image";
 pub const TOPIC_LATENCY: &str = "/station/latency";
 
 pub struct Fox {
+    /// The server and the channels only hold it weakly: it must live as long as they do.
+    _ctx: Arc<Context>,
     image: Channel<CompressedImage>,
     annotations: Arc<RawChannel>,
     query: Arc<RawChannel>,
@@ -108,6 +110,7 @@ impl Fox {
                 )
             })?;
         Ok(Fox {
+            _ctx: ctx,
             port: handle.port(),
             image,
             annotations,
