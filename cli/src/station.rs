@@ -360,6 +360,7 @@ fn run_graph(file: &std::path::Path, token: &str, prefix: &str) -> anyhow::Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
 
     #[derive(clap::Parser)]
     struct Wrap {
