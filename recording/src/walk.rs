@@ -117,9 +117,59 @@ impl Walker {
         Ok(Some((head[0], body)))
     }
 
+    /// Whether every length-prefixed string and byte array in a record stays inside its body
+    /// (the parser allocates what a length says before reading: a 4 GiB string length in a
+    /// 50-byte record aborted on memory, found by fuzzing). Checked for the records this walk
+    /// parses; the records of an uncompressed chunk are checked one by one.
+    fn lengths_fit(opcode: u8, body: &[u8]) -> bool {
+        let u32_at = |at: usize| -> Option<usize> {
+            Some(u32::from_le_bytes(body.get(at..at + 4)?.try_into().ok()?) as usize)
+        };
+        // Skips `n` length-prefixed fields starting at `at`; the end, if they fit.
+        let fields = |mut at: usize, n: usize| -> Option<usize> {
+            for _ in 0..n {
+                at = at.checked_add(4)?.checked_add(u32_at(at)?)?;
+                if at > body.len() {
+                    return None;
+                }
+            }
+            Some(at)
+        };
+        match opcode {
+            op::SCHEMA => fields(2, 3).is_some(),
+            op::CHANNEL => fields(4, 3).is_some(),
+            // Compressed records are checked by the decompressor's sizes only.
+            op::CHUNK => fields(28, 1).is_some_and(|at| {
+                at > 32 || Self::records_fit(body.get(at + 8..).unwrap_or_default())
+            }),
+            _ => true,
+        }
+    }
+
+    /// An uncompressed chunk's records, each within the data and each [`Walker::lengths_fit`].
+    fn records_fit(mut data: &[u8]) -> bool {
+        while !data.is_empty() {
+            let Some(head) = data.get(..9) else {
+                return false;
+            };
+            let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
+            let Some(body) = usize::try_from(len).ok().and_then(|l| data.get(9..9 + l)) else {
+                return false;
+            };
+            if !Self::lengths_fit(head[0], body) {
+                return false;
+            }
+            data = &data[9 + body.len()..];
+        }
+        true
+    }
+
     /// A chunk record's records, all or none: a chunk whose CRC, compression or any record
     /// fails is damage as a whole.
     fn chunk_records(body: &[u8]) -> Result<(String, Vec<Record<'static>>), String> {
+        if !Self::lengths_fit(op::CHUNK, body) {
+            return Err("a length inside the chunk runs past its end".into());
+        }
         let Record::Chunk { header, data } =
             mcap::parse_record(op::CHUNK, body).map_err(|e| format!("chunk header: {e}"))?
         else {
@@ -238,9 +288,15 @@ impl Walker {
                 });
                 records.map(|(_, records)| records)
             }
-            _ => mcap::parse_record(opcode, &body)
+            op::SCHEMA | op::CHANNEL | op::MESSAGE if !Self::lengths_fit(opcode, &body) => {
+                Err("a length inside the record runs past its end".into())
+            }
+            op::SCHEMA | op::CHANNEL | op::MESSAGE => mcap::parse_record(opcode, &body)
                 .map(|r| vec![r.into_owned()])
                 .map_err(|e| e.to_string()),
+            // Indexes, statistics, attachments, metadata: not needed to read the messages.
+            op::HEADER..=op::SUMMARY_OFFSET => Ok(Vec::new()),
+            _ => Err(format!("unknown record opcode {opcode:#04x}")),
         };
         match decoded.and_then(|records| self.apply(records)) {
             Ok(messages) => self.pending.extend(messages.into_iter().map(Item::Message)),
