@@ -9,13 +9,14 @@ duration="${1:-3600}"
 exe=target/release/sketchgrasp
 prefix="sgsoak_$$_"
 dir="$(mktemp -d)"
+launcher=""
 trap 'kill -INT "$launcher" 2>/dev/null || true; wait "$launcher" 2>/dev/null || true; rm -rf "$dir"' EXIT
 # The demo graph, unlimited frames, a new sketch every 10 frames, a fixed prefix.
-"$exe" demo --print-graph --model ../models/default \
+"$exe" demo --print-graph --model "$PWD/models/default" \
     | sed -e "s/^prefix = \"auto\"/prefix = \"$prefix\"/" \
           -e 's/"--frames", "[0-9]*"/"--frames", "0"/' -e 's/"--every", "[0-9]*"/"--every", "10"/' \
     > "$dir/graph.toml"
-sed -i "s|\"\.\./models/default\"|\"$PWD/models/default\"|g; s|\"\.\./target/|\"$PWD/target/|g" "$dir/graph.toml"
+sed -i "s|\"\.\./target/|\"$PWD/target/|g" "$dir/graph.toml"
 "$exe" launch "$dir/graph.toml" > "$dir/launch.log" 2>&1 &
 launcher=$!
 nodes=(camera sketch-encoder image-encoder grasp-detector grasp-executor)

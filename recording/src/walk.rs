@@ -156,7 +156,11 @@ impl Walker {
             let Some(body) = usize::try_from(len).ok().and_then(|l| data.get(9..9 + l)) else {
                 return false;
             };
-            if !Self::lengths_fit(head[0], body) {
+            // A chunk holds schemas, channels and messages only (the MCAP spec); any other
+            // record there would be parsed, and allocated, by the mcap crate unchecked.
+            if !matches!(head[0], op::SCHEMA | op::CHANNEL | op::MESSAGE)
+                || !Self::lengths_fit(head[0], body)
+            {
                 return false;
             }
             data = &data[9 + body.len()..];
