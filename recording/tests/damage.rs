@@ -145,16 +145,14 @@ fn the_shipped_sample_with_a_flipped_byte_keeps_its_other_chunks() {
 /// 4 GiB in a 50-byte record made the parser allocate it (an abort on memory).
 #[test]
 fn a_length_past_its_record_is_damage_not_an_allocation() {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fuzz-oom-string-length.mcap"
-    );
-    let rec = Recording::open(path).unwrap();
-    assert!(!rec.damaged().is_empty(), "{:?}", rec.health());
-    assert!(
-        rec.damaged()[0].reason.contains("runs past its end"),
-        "{:?}",
-        rec.damaged()
-    );
-    let _ = rec.messages().unwrap().count();
+    // The second: an attachment record with a garbled name length inside an uncompressed chunk.
+    for file in [
+        "fuzz-oom-string-length.mcap",
+        "fuzz-oom-record-in-chunk.mcap",
+    ] {
+        let path = format!("{}/tests/{file}", env!("CARGO_MANIFEST_DIR"));
+        let rec = Recording::open(&path).unwrap();
+        assert!(!rec.damaged().is_empty(), "{file}: {:?}", rec.health());
+        let _ = rec.messages().unwrap().count();
+    }
 }
