@@ -177,7 +177,7 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
     let every = (frames / args.categories.len().max(1) as u64).max(1);
     let mut sketch_args: Vec<String> = Vec::new();
     for c in &args.categories {
-        sketch_args.extend(["--sketch".into(), format!("builtin:{c}:testA:0")]);
+        sketch_args.extend(["--sketch".into(), format!("human:{c}:testA:0")]);
     }
     sketch_args.extend([
         "--every".into(),

@@ -7,11 +7,10 @@
 
 use anyhow::{bail, Context};
 use sketchgrasp_model::grasp::Grasp;
-use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query, QueryResult};
+use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query, QueryResult, SketchSet};
 use sketchgrasp_world::metrics::{landed_category, matches_any};
 use sketchgrasp_world::metrics::{Metrics, KS};
 use sketchgrasp_world::Category;
-use sketchgrasp_world::SketchSplit;
 use std::path::PathBuf;
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -25,9 +24,14 @@ pub struct Args {
     /// Dataset directory (VMRD layout; scoring needs only Annotations/ and Grasps/).
     #[arg(long)]
     data: PathBuf,
-    /// Sketch set that asks the queries: testA or testB (train also accepted).
+    /// Sketch set that asks the queries: the human sketches' testA, testB, validation or train,
+    /// or generated ones: synthetic-testA, synthetic-testB, synthetic-train.
     #[arg(long, default_value = "testA")]
     split: String,
+    /// Ask with the sketches in this folder instead (`<category>.ndjson`, Quick, Draw! format,
+    /// e.g. your own drawings); categories without a file ask nothing.
+    #[arg(long, value_name = "DIR", conflicts_with = "split")]
+    sketches: Option<PathBuf>,
     /// Image set listed in ImageSets/Main/.
     #[arg(long, default_value = "test")]
     image_set: String,
@@ -59,10 +63,19 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let Some(split) = SketchSplit::from_name(&a.split) else {
-        bail!("--split '{}' is not one of testA, testB, train", a.split);
+    let sketch_set = match &a.sketches {
+        Some(dir) => {
+            if !dir.is_dir() {
+                bail!("--sketches {}: not a directory", dir.display());
+            }
+            SketchSet::Folder(dir.clone())
+        }
+        None => match SketchSet::from_name(&a.split) {
+            Some(s) => s,
+            None => bail!("--split '{}' is not one of {}", a.split, SketchSet::NAMES),
+        },
     };
-    let (set, unknown) = EvalSet::load(&a.data, &a.image_set, split)
+    let (set, unknown) = EvalSet::load(&a.data, &a.image_set, sketch_set)
         .with_context(|| format!("loading {} from {}", a.image_set, a.data.display()))?;
     if unknown > 0 {
         eprintln!("note: {unknown} annotated objects are not of our categories and were skipped");
@@ -109,12 +122,65 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         );
     };
     print_by_categories(&set.top1_by_categories(&results));
-    print_table(split, &method, &metrics);
+    let per_category = per_category(&results, &set.evaluate(set.sketch_agnostic(0))?.1);
+    print_per_category(&per_category);
+    let name = set.sketch_set.name();
+    print_table(&name, &method, &metrics);
     if let Some(out) = &a.json {
-        std::fs::write(out, to_json(split, &metrics).to_string())
+        std::fs::write(out, to_json(&name, &metrics, &per_category).to_string())
             .with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
+}
+
+/// One asked category: queries, the method's R@1 and the sketch-agnostic oracle's.
+struct CategoryRow {
+    category: Category,
+    queries: usize,
+    r1: f64,
+    oracle_r1: f64,
+}
+
+fn per_category(results: &[QueryResult], oracle: &[QueryResult]) -> Vec<CategoryRow> {
+    let ours = EvalSet::top1_by_category(results);
+    let base = EvalSet::top1_by_category(oracle);
+    ours.into_iter()
+        .map(|(category, hit, q)| {
+            let (bh, bq) = base
+                .iter()
+                .find(|(c, _, _)| *c == category)
+                .map_or((0, 0), |(_, h, q)| (*h, *q));
+            CategoryRow {
+                category,
+                queries: q,
+                r1: hit as f64 / q.max(1) as f64,
+                oracle_r1: bh as f64 / bq.max(1) as f64,
+            }
+        })
+        .collect()
+}
+
+fn print_per_category(rows: &[CategoryRow]) {
+    println!("R@1 per asked category, beside the sketch-agnostic oracle's:");
+    println!(
+        "  {:<12} {:>7} {:>7} {:>7} {:>7}",
+        "category", "queries", "R@1", "oracle", "ratio"
+    );
+    for r in rows {
+        let ratio = if r.oracle_r1 > 0.0 {
+            format!("{:.2}x", r.r1 / r.oracle_r1)
+        } else {
+            "-".into()
+        };
+        println!(
+            "  {:<12} {:>7} {:>7.3} {:>7.3} {:>7}",
+            r.category.name(),
+            r.queries,
+            r.r1,
+            r.oracle_r1,
+            ratio
+        );
+    }
 }
 
 /// One query's grasps: (image id, asked category, grasps in the image's pixels).
@@ -373,12 +439,8 @@ fn print_by_categories(rows: &[(usize, usize, usize)]) {
     );
 }
 
-fn print_table(split: SketchSplit, method: &str, m: &Metrics) {
-    println!(
-        "split {}, {} queries (figures in %)",
-        split.name(),
-        m.queries
-    );
+fn print_table(split: &str, method: &str, m: &Metrics) {
+    println!("split {split}, {} queries (figures in %)", m.queries);
     let mut head = format!("{:<24}", "method");
     let mut row = format!("{:<24}", method);
     for (i, k) in KS.iter().enumerate() {
@@ -392,9 +454,19 @@ fn print_table(split: SketchSplit, method: &str, m: &Metrics) {
     println!("{head}\n{row}");
 }
 
-fn to_json(split: SketchSplit, m: &Metrics) -> serde_json::Value {
+fn to_json(split: &str, m: &Metrics, per_category: &[CategoryRow]) -> serde_json::Value {
     let mut obj = serde_json::Map::new();
-    obj.insert("split".into(), split.name().into());
+    obj.insert("split".into(), split.into());
+    let cats: serde_json::Map<String, serde_json::Value> = per_category
+        .iter()
+        .map(|r| {
+            (
+                r.category.name().to_string(),
+                serde_json::json!({"queries": r.queries, "R@1": r.r1, "oracle_R@1": r.oracle_r1}),
+            )
+        })
+        .collect();
+    obj.insert("per_category".into(), cats.into());
     obj.insert("queries".into(), m.queries.into());
     for (i, k) in KS.iter().enumerate() {
         obj.insert(format!("R@{k}"), m.recall[i].into());
@@ -415,6 +487,7 @@ mod tests {
         Args {
             data: data.to_path_buf(),
             split: "testA".into(),
+            sketches: None,
             image_set: "test".into(),
             weights: Vec::new(),
             mirror: false,
@@ -424,6 +497,87 @@ mod tests {
             json: None,
             top_k: 10,
             save_predictions: None,
+        }
+    }
+
+    fn small_dataset(dir: &std::path::Path) -> PathBuf {
+        let data = dir.join("data");
+        let cfg = DatasetConfig {
+            scenes: 6,
+            seed: 5,
+            scene: SceneConfig::with_size(160, 120),
+            test_fraction: 1.0,
+            sketches: [1, 1, 1],
+        };
+        write_dataset(&data, &cfg, |_| {}).unwrap();
+        data
+    }
+
+    #[test]
+    fn a_sketch_folder_with_a_bad_line_is_refused_naming_the_file_and_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = small_dataset(dir.path());
+        let mine = dir.path().join("mine");
+        std::fs::create_dir_all(&mine).unwrap();
+        let good = std::fs::read_to_string(data.join("sketches/testA/banana.ndjson")).unwrap();
+        let first = good.lines().next().unwrap();
+        std::fs::write(
+            mine.join("banana.ndjson"),
+            format!("{first}\n{{\"word\": 3}}\n"),
+        )
+        .unwrap();
+        let e = run(Args {
+            sketches: Some(mine.clone()),
+            baseline: Some(Baseline::SketchAgnostic),
+            ..args(&data)
+        })
+        .unwrap_err();
+        let msg = format!("{e:#}");
+        assert!(msg.contains("banana.ndjson:2"), "{msg}");
+        // The same folder with the bad line gone scores the banana queries only.
+        std::fs::write(mine.join("banana.ndjson"), format!("{first}\n")).unwrap();
+        let json = dir.path().join("m.json");
+        run(Args {
+            sketches: Some(mine),
+            baseline: Some(Baseline::SketchAgnostic),
+            json: Some(json.clone()),
+            ..args(&data)
+        })
+        .unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let cats = v["per_category"].as_object().unwrap();
+        assert_eq!(cats.keys().collect::<Vec<_>>(), vec!["banana"]);
+        // For the baseline itself, its R@1 is its oracle's.
+        assert_eq!(cats["banana"]["R@1"], cats["banana"]["oracle_R@1"]);
+    }
+
+    #[test]
+    fn unknown_split_names_and_missing_folders_are_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = small_dataset(dir.path());
+        let e = run(Args {
+            split: "testC".into(),
+            baseline: Some(Baseline::SketchAgnostic),
+            ..args(&data)
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("synthetic-testA"), "{e}");
+        let e = run(Args {
+            sketches: Some(dir.path().join("nowhere")),
+            baseline: Some(Baseline::SketchAgnostic),
+            ..args(&data)
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("nowhere"), "{e}");
+        // Human and generated splits both score.
+        for split in ["testA", "testB", "validation", "synthetic-testA"] {
+            run(Args {
+                split: split.into(),
+                baseline: Some(Baseline::SketchAgnostic),
+                ..args(&data)
+            })
+            .unwrap();
         }
     }
 

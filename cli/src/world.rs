@@ -8,7 +8,8 @@ use std::path::PathBuf;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
-    /// Write a dataset in VMRD's layout (plus depth, masks, cameras and the sketch sets).
+    /// Write a dataset in VMRD's layout (plus depth, masks, cameras and the sketch sets: the
+    /// human sketches' train / validation / testA / testB and generated synthetic-* sets).
     Generate(GenerateArgs),
     /// Draw one scene of a dataset with its ground-truth grasps into a PNG.
     Show(ShowArgs),
@@ -31,10 +32,10 @@ pub struct GenerateArgs {
     /// Share of scenes listed in ImageSets/Main/test.txt (the last ones).
     #[arg(long, default_value_t = 0.2)]
     test_fraction: f32,
-    /// Sketches per category in the train set.
+    /// Generated sketches per category in synthetic-train.
     #[arg(long, default_value_t = 100)]
     train_sketches: usize,
-    /// Sketches per category in each of testA and testB.
+    /// Generated sketches per category in each of synthetic-testA and synthetic-testB.
     #[arg(long, default_value_t = 20)]
     test_sketches: usize,
 }

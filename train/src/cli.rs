@@ -7,6 +7,8 @@
 //! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier,
 //! `--pretrain-trunk N` the trunk alone on object crops (synthetic data);
 //! `--init-from DIR` instead starts from trained weights (fine-tuning, e.g. at stride 8).
+//! `--human-sketches SHARE`, `--augment-sketches` and `--pretrain-others` train with real human
+//! sketches (`sketchgrasp_world::human`) beside or instead of generated ones.
 //! Two optional levers, measured in `models/default/MODEL_CARD.md`: `--other-negatives` (the other
 //! objects' grasps as background ROIs) and `--aux-seg W` (a training-only per-cell category head).
 //! `--out` receives `model.toml` + `model.safetensors` (the
@@ -20,7 +22,7 @@ use crate::dataset_data::DatasetSource;
 use crate::net::Network;
 use crate::toy::ToySource;
 use crate::trainer::{self, TrainConfig};
-use crate::world_data::WorldSource;
+use crate::world_data::{SketchMix, WorldSource};
 use crate::world_eval;
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -41,9 +43,22 @@ pub struct Args {
     /// Output directory for weights, checkpoints and logs.
     #[arg(long)]
     out: PathBuf,
-    /// Few-shot: use only this many train sketches per category.
+    /// Few-shot: use only this many train sketches per category (the first K of the human
+    /// train split, and generated sketch indices 0..K).
     #[arg(long)]
     sketches_per_class: Option<u64>,
+    /// Share of training sketches (queries and the sketch pretraining's eight categories)
+    /// drawn from the real human sketches' train split; the rest are generated (synthetic data).
+    #[arg(long, default_value_t = 0.0, value_name = "SHARE")]
+    human_sketches: f32,
+    /// Augment every training sketch the way people draw: strokes dropped, cut short or drawn
+    /// twice, stroke order shuffled, a shaky hand, rotation, scale and shear (synthetic data).
+    #[arg(long)]
+    augment_sketches: bool,
+    /// The sketch pretraining also classifies the 18 other Quick, Draw! categories' human
+    /// sketches (synthetic data), to learn how people draw before the eight categories.
+    #[arg(long)]
+    pretrain_others: bool,
     #[arg(long, default_value_t = 10_000)]
     iterations: u64,
     /// Continue from the checkpoint in `--out`.
@@ -114,7 +129,8 @@ pub struct Args {
     eval_only: bool,
     /// Start a fresh run from the weights in this model directory (its `model.safetensors`;
     /// every tensor name and shape must match `--config`, which may differ in shape-free
-    /// settings such as `trunk.output_stride` or the decode). Skips the pretraining stages.
+    /// settings such as `trunk.output_stride` or the decode). Skips the trunk pretraining; the
+    /// sketch pretraining runs when `--pretrain-sketch` asks, from the loaded sketch encoder.
     #[arg(long)]
     init_from: Option<PathBuf>,
     /// Also keep each checkpoint's model in `OUT/iter-NNNNNN/` (7 MB each for the default
@@ -211,6 +227,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     args.sketches_per_class,
                     &config.sketch,
                 );
+                let world = world
+                    .with_sketch_mix(SketchMix {
+                        human: args.human_sketches,
+                        augment: args.augment_sketches,
+                        pretrain_others: args.pretrain_others,
+                    })
+                    .context("--human-sketches")?;
                 Data::World(match args.scene_objects {
                     Some((min, max)) => world
                         .with_train_objects(min, max)
@@ -230,6 +253,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     if args.scene_objects.is_some() && !matches!(data, Data::World(_)) {
         bail!("--scene-objects needs synthetic data (--data synthetic:SEED)");
+    }
+    if (args.human_sketches > 0.0 || args.augment_sketches || args.pretrain_others)
+        && !matches!(data, Data::World(_))
+    {
+        bail!(
+            "--human-sketches, --augment-sketches and --pretrain-others need synthetic data \
+             (--data synthetic:SEED)"
+        );
     }
     let cfg = TrainConfig {
         iterations: args.iterations,
@@ -262,6 +293,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "data": &args.data,
         "sketches_per_class": args.sketches_per_class,
         "scene_objects": args.scene_objects.map(|(min, max)| [min, max]),
+        "human_sketches": args.human_sketches,
+        "augment_sketches": args.augment_sketches,
+        "pretrain_others": args.pretrain_others,
         "threads": args.threads,
         "init_from": args.init_from.as_ref().map(|p| p.display().to_string()),
     });
@@ -310,7 +344,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let (true, Some(dir)) = (fresh, &args.init_from) {
         trainer::init_from(&net, dir).context("--init-from")?;
         eprintln!("initialised from {}", dir.display());
-    } else if fresh && cfg.sketch_pretrain_steps > 0 {
+    }
+    if fresh && cfg.sketch_pretrain_steps > 0 {
         let per_class = cfg.sketch_bn_batch.div_ceil(8).max(4);
         let stage = PretrainStage {
             name: "sketch pretraining",

@@ -15,10 +15,25 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sketchgrasp_model::config::SketchEncoderConfig;
 use sketchgrasp_sketch::{PreprocessConfig, Sketch, Stroke};
-use sketchgrasp_world::{generate_sketch, Category, Scene, SceneConfig, SketchSplit};
+use sketchgrasp_world::{
+    generate_sketch, human_sketches, pretrain_sketches, Category, HumanSplit, Scene, SceneConfig,
+    SketchAugment, SketchSplit, Strokes,
+};
 
 /// Seeds of evaluation scenes live here, never reached by training scenes.
 const EVAL_DOMAIN: u64 = 1 << 40;
+
+/// Which sketches training draws: generated ones, real human ones (the human train split), or
+/// a mix, optionally augmented the way people draw.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct SketchMix {
+    /// Share of sketches drawn from the human train split; the rest are generated.
+    pub human: f32,
+    /// Apply [`SketchAugment`] to every training sketch.
+    pub augment: bool,
+    /// The sketch pretraining also classifies the 18 other Quick, Draw! categories.
+    pub pretrain_others: bool,
+}
 
 pub struct WorldSource {
     /// The world of the evaluation scenes.
@@ -29,6 +44,14 @@ pub struct WorldSource {
     pub seed: u64,
     pub sketches_per_class: Option<u64>,
     pub preprocess: PreprocessConfig,
+    pub mix: SketchMix,
+}
+
+/// The stroke graph of `strokes`, via the runtime's preprocessing; `what` names it in errors.
+pub fn strokes_graph(strokes: Strokes, pre: &PreprocessConfig, what: &str) -> Result<SketchGraph> {
+    let sketch = Sketch::new(strokes.into_iter().map(Stroke::new).collect());
+    crate::dataset_data::graph_of(&sketch, pre)
+        .map_err(|e| TrainError::Data(format!("sketch {what}: {e}")))
 }
 
 /// The stroke graph of world sketch `(category, split, index)`, via the runtime's preprocessing.
@@ -38,24 +61,18 @@ pub fn sketch_graph(
     index: u64,
     pre: &PreprocessConfig,
 ) -> Result<SketchGraph> {
-    let strokes = generate_sketch(category, split, index);
-    let sketch = Sketch::new(strokes.into_iter().map(Stroke::new).collect());
-    crate::dataset_data::graph_of(&sketch, pre).map_err(|e| {
-        TrainError::Data(format!(
-            "sketch {} {} #{index}: {e}",
-            category.name(),
-            split.name()
-        ))
-    })
+    strokes_graph(
+        generate_sketch(category, split, index),
+        pre,
+        &format!("{} {} #{index}", category.name(), split.name()),
+    )
 }
 
-/// A scene and one query per category present (that has grasps), with `split` sketches.
+/// A scene and one query per category present (that has grasps), each sketch from `sketch`.
 pub fn scene_sample(
     scene: &Scene,
-    split: SketchSplit,
     rng: &mut ChaCha8Rng,
-    sketch_index: &mut dyn FnMut(&mut ChaCha8Rng) -> u64,
-    pre: &PreprocessConfig,
+    sketch: &mut dyn FnMut(&mut ChaCha8Rng, Category) -> Result<SketchGraph>,
 ) -> Result<(Sample, Vec<Category>)> {
     let mut cats: Vec<Category> = Vec::new();
     for inst in &scene.instances {
@@ -66,15 +83,12 @@ pub fn scene_sample(
     cats.shuffle(rng);
     let mut queries = Vec::new();
     for &c in &cats {
-        let idx = sketch_index(rng);
+        let graph = sketch(rng, c)?;
         let grasps = scene
             .instances_of(c)
             .flat_map(|i| i.grasps.iter().copied())
             .collect();
-        queries.push(Query {
-            graph: sketch_graph(c, split, idx, pre)?,
-            grasps,
-        });
+        queries.push(Query { graph, grasps });
     }
     let sample = Sample {
         width: scene.width as usize,
@@ -109,7 +123,20 @@ impl WorldSource {
             seed,
             sketches_per_class,
             preprocess: PreprocessConfig::from(sketch),
+            mix: SketchMix::default(),
         }
+    }
+
+    /// Training sketches drawn as `mix` says.
+    pub fn with_sketch_mix(mut self, mix: SketchMix) -> Result<Self> {
+        if !(0.0..=1.0).contains(&mix.human) {
+            return Err(TrainError::Data(format!(
+                "the human sketch share must lie in [0, 1], got {}",
+                mix.human
+            )));
+        }
+        self.mix = mix;
+        Ok(self)
     }
 
     /// Training scenes with `min..=max` objects (evaluation scenes keep theirs): more objects
@@ -127,13 +154,54 @@ impl WorldSource {
         Scene::generate(config, seed).map_err(|e| TrainError::Data(e.to_string()))
     }
 
+    /// A training sketch of `c`: human or generated as [`SketchMix::human`] says, within the
+    /// few-shot limit, augmented when [`SketchMix::augment`] is on. With the default mix it
+    /// draws exactly what generated-only training always drew.
+    fn train_sketch(&self, rng: &mut ChaCha8Rng, c: Category) -> Result<SketchGraph> {
+        let k = self.sketches_per_class;
+        let human = self.mix.human > 0.0 && rng.random::<f32>() < self.mix.human;
+        let (strokes, what) = if human {
+            let list = human_sketches(c, HumanSplit::Train);
+            let n = k.map_or(list.len(), |k| (k.max(1) as usize).min(list.len()));
+            let s = &list[rng.random_range(0..n)];
+            (
+                s.strokes.clone(),
+                format!("human {} {}", c.name(), s.key_id),
+            )
+        } else {
+            let idx = match k {
+                Some(k) => rng.random_range(0..k.max(1)),
+                None => rng.random_range(0..1u64 << 40),
+            };
+            (
+                generate_sketch(c, SketchSplit::Train, idx),
+                format!("{} train #{idx}", c.name()),
+            )
+        };
+        self.finish(strokes, rng, &what)
+    }
+
+    /// The graph of `strokes`, augmented when asked. An augmentation that leaves nothing the
+    /// preprocessing accepts (e.g. only a dot) falls back to the sketch as drawn.
+    fn finish(&self, strokes: Strokes, rng: &mut ChaCha8Rng, what: &str) -> Result<SketchGraph> {
+        if self.mix.augment {
+            let augmented = SketchAugment::default().apply(&strokes, rng);
+            if let Ok(g) = strokes_graph(augmented, &self.preprocess, what) {
+                return Ok(g);
+            }
+        }
+        strokes_graph(strokes, &self.preprocess, what)
+    }
+
     /// Evaluation scene `i` of `split` with its queries and their categories.
     pub fn eval_scene(&self, split: SketchSplit, i: u64) -> Result<(Scene, Sample, Vec<Category>)> {
         let seed = EVAL_DOMAIN | (self.seed.wrapping_mul(0x1_0000) + i);
         let scene = Self::generate(&self.scene, seed)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ split.name().len() as u64);
-        let mut pick = |r: &mut ChaCha8Rng| r.random_range(0..1_000_000u64);
-        let (sample, cats) = scene_sample(&scene, split, &mut rng, &mut pick, &self.preprocess)?;
+        let pre = &self.preprocess;
+        let (sample, cats) = scene_sample(&scene, &mut rng, &mut |r, c| {
+            sketch_graph(c, split, r.random_range(0..1_000_000u64), pre)
+        })?;
         Ok((scene, sample, cats))
     }
 }
@@ -146,18 +214,7 @@ impl DataSource for WorldSource {
                 & (EVAL_DOMAIN - 1);
             let scene = Self::generate(&self.train_scene, seed)?;
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let k = self.sketches_per_class;
-            let mut pick = |r: &mut ChaCha8Rng| match k {
-                Some(k) => r.random_range(0..k.max(1)),
-                None => r.random_range(0..1u64 << 40),
-            };
-            let (sample, _) = scene_sample(
-                &scene,
-                SketchSplit::Train,
-                &mut rng,
-                &mut pick,
-                &self.preprocess,
-            )?;
+            let (sample, _) = scene_sample(&scene, &mut rng, &mut |r, c| self.train_sketch(r, c))?;
             if !sample.queries.is_empty() {
                 return Ok(sample);
             }
@@ -167,6 +224,8 @@ impl DataSource for WorldSource {
         )))
     }
 
+    /// The eight categories (classes 0-7), and with [`SketchMix::pretrain_others`] the 18
+    /// pretraining categories' human sketches as classes 8-25.
     fn sketch_batch(
         &self,
         rng: &mut ChaCha8Rng,
@@ -175,12 +234,16 @@ impl DataSource for WorldSource {
         let mut out = Vec::with_capacity(per_class * Category::ALL.len());
         for c in Category::ALL {
             for _ in 0..per_class {
-                let idx = match self.sketches_per_class {
-                    Some(k) => rng.random_range(0..k.max(1)),
-                    None => rng.random_range(0..1u64 << 40),
-                };
-                let g = sketch_graph(c, SketchSplit::Train, idx, &self.preprocess)?;
-                out.push((g, c.index() as u32));
+                out.push((self.train_sketch(rng, c)?, c.index() as u32));
+            }
+        }
+        if self.mix.pretrain_others {
+            for (k, (word, list)) in pretrain_sketches().iter().enumerate() {
+                for _ in 0..per_class {
+                    let s = &list[rng.random_range(0..list.len())];
+                    let g = self.finish(s.strokes.clone(), rng, &format!("{word} {}", s.key_id))?;
+                    out.push((g, (Category::ALL.len() + k) as u32));
+                }
             }
         }
         Ok(Some(out))
@@ -224,5 +287,60 @@ mod tests {
             let e = source().with_train_objects(min, max).err().unwrap();
             assert!(e.to_string().contains("training scenes"), "{e}");
         }
+    }
+
+    #[test]
+    fn human_few_shot_draws_only_the_first_k_human_train_sketches() {
+        let src = source()
+            .with_sketch_mix(SketchMix {
+                human: 1.0,
+                augment: false,
+                pretrain_others: true,
+            })
+            .unwrap();
+        let src = WorldSource {
+            sketches_per_class: Some(2),
+            ..src
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let batch = src.sketch_batch(&mut rng, 6).unwrap().unwrap();
+        assert_eq!(batch.len(), 6 * (8 + 18));
+        for (g, class) in &batch {
+            let Some(c) = Category::ALL.get(*class as usize) else {
+                assert!((*class as usize) < 8 + 18);
+                continue;
+            };
+            let allowed: Vec<SketchGraph> = human_sketches(*c, HumanSplit::Train)[..2]
+                .iter()
+                .map(|s| strokes_graph(s.strokes.clone(), &src.preprocess, "x").unwrap())
+                .collect();
+            assert!(
+                allowed.contains(g),
+                "{} sketch outside the first 2",
+                c.name()
+            );
+        }
+        assert!(source()
+            .with_sketch_mix(SketchMix {
+                human: 1.5,
+                ..SketchMix::default()
+            })
+            .is_err());
+    }
+
+    #[test]
+    fn human_sketches_change_the_queries_not_the_scene() {
+        let a = source().sample(4).unwrap();
+        let mut human = source()
+            .with_sketch_mix(SketchMix {
+                human: 1.0,
+                augment: true,
+                pretrain_others: false,
+            })
+            .unwrap();
+        let c = human.sample(4).unwrap();
+        assert_eq!(a.rgb, c.rgb, "the scene does not depend on the sketches");
+        assert_eq!(a.queries.len(), c.queries.len());
+        assert_ne!(a.queries[0].graph, c.queries[0].graph);
     }
 }

@@ -2,10 +2,12 @@
 //!
 //! Besides VMRD's folders it writes `DepthImages/<id>.png` (16-bit, millimetres, 0 = no reading),
 //! `Masks/<id>.png` (8-bit instance mask, value = VMRD object index), `Cameras/<id>.json`
-//! (intrinsics and camera pose), `sketches/<split>/<category>.ndjson` (QuickDraw simplified) and
-//! `dataset.json` (the parameters). Everything is a pure function of the parameters: the same seed
+//! (intrinsics and camera pose), `sketches/<split>/<category>.ndjson` (QuickDraw simplified: the
+//! human sketches' train / validation / testA / testB, and generated `synthetic-train`,
+//! `synthetic-testA`, `synthetic-testB`) and `dataset.json` (the parameters). Everything is a pure function of the parameters: the same seed
 //! gives the same bytes.
 
+use crate::human::{human_sketches, HumanSplit};
 use crate::noise::mix64;
 use crate::sketches::{sketch_key_id, write_quickdraw_ndjson, QuickDrawRecord};
 use crate::vmrd::{format_annotation, format_grasps, VmrdAnnotation, VmrdGrasp, VmrdObject};
@@ -145,11 +147,32 @@ pub fn write_scene(root: &Path, id: &str, scene: &Scene) -> Result<(), WriteErro
     )
 }
 
-/// Writes the sketch sets.
+fn write_records(dir: &Path, c: Category, records: &[QuickDrawRecord]) -> Result<(), WriteError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let p = dir.join(format!("{}.ndjson", c.name()));
+    let mut buf = Vec::new();
+    write_quickdraw_ndjson(&mut buf, records).map_err(io(&p))?;
+    write(&p, &buf)
+}
+
+/// Writes the sketch sets: the shipped human sketches' split as `sketches/<split>/` (train,
+/// validation, testA, testB) and `counts` generated sketches per category of train, testA and
+/// testB as `sketches/synthetic-<split>/`.
 pub fn write_sketch_sets(root: &Path, counts: [usize; 3]) -> Result<(), WriteError> {
-    for (split, n) in SketchSplit::ALL.into_iter().zip(counts) {
+    for split in HumanSplit::ALL {
         let dir = root.join("sketches").join(split.name());
-        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        for c in Category::ALL {
+            let records: Vec<QuickDrawRecord> = human_sketches(c, split)
+                .iter()
+                .map(|s| QuickDrawRecord::new(c.name(), s.key_id.clone(), &s.strokes))
+                .collect();
+            write_records(&dir, c, &records)?;
+        }
+    }
+    for (split, n) in SketchSplit::ALL.into_iter().zip(counts) {
+        let dir = root
+            .join("sketches")
+            .join(format!("synthetic-{}", split.name()));
         for c in Category::ALL {
             let records: Vec<QuickDrawRecord> = (0..n as u64)
                 .map(|i| {
@@ -160,10 +183,7 @@ pub fn write_sketch_sets(root: &Path, counts: [usize; 3]) -> Result<(), WriteErr
                     )
                 })
                 .collect();
-            let p = dir.join(format!("{}.ndjson", c.name()));
-            let mut buf = Vec::new();
-            write_quickdraw_ndjson(&mut buf, &records).map_err(io(&p))?;
-            write(&p, &buf)?;
+            write_records(&dir, c, &records)?;
         }
     }
     Ok(())

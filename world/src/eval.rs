@@ -6,6 +6,7 @@
 //! category. Scoring needs only `Annotations/` and `Grasps/` (and the sketch files, to hand
 //! sketches to predictors that use them).
 
+use crate::human::{human_sketches, HumanSplit};
 use crate::metrics::{ranked_correctness, Metrics};
 use crate::noise::mix64;
 use crate::sketches::{read_quickdraw_ndjson, QuickDrawRecord};
@@ -37,13 +38,83 @@ pub struct Query<'a> {
     pub sketch_key_id: &'a str,
 }
 
+/// Where the sketches that ask the queries come from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SketchSet {
+    /// A split of the shipped human sketches ([`crate::human`]); `world generate` also writes
+    /// them to `sketches/<split>/`, but they are read from the binary, so every dataset is
+    /// scored with the same sketches.
+    Human(HumanSplit),
+    /// Generated sketches: the dataset's `sketches/synthetic-<split>/`, or the generator's
+    /// first 20 per category where a dataset has none.
+    Synthetic(SketchSplit),
+    /// Any folder of `<category>.ndjson` files (a user's own drawings); categories without a
+    /// file ask no queries.
+    Folder(PathBuf),
+}
+
+impl SketchSet {
+    /// `testA`, `testB`, `validation`, `train` (human) or `synthetic-testA`, `synthetic-testB`,
+    /// `synthetic-train` (generated).
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s.strip_prefix("synthetic-") {
+            Some(rest) => SketchSplit::from_name(rest).map(SketchSet::Synthetic),
+            None => HumanSplit::from_name(s).map(SketchSet::Human),
+        }
+    }
+
+    /// The names [`SketchSet::from_name`] takes.
+    pub const NAMES: &'static str =
+        "testA, testB, validation, train (human) or synthetic-testA, synthetic-testB, synthetic-train";
+
+    pub fn name(&self) -> String {
+        match self {
+            SketchSet::Human(h) => h.name().to_string(),
+            SketchSet::Synthetic(s) => format!("synthetic-{}", s.name()),
+            SketchSet::Folder(p) => p.display().to_string(),
+        }
+    }
+
+    /// Mixed into each query's sketch pick; the generated splits keep their historical tags.
+    fn pick_tag(&self) -> u64 {
+        match self {
+            SketchSet::Synthetic(s) => *s as u64,
+            SketchSet::Human(h) => 16 + *h as u64,
+            SketchSet::Folder(_) => 32,
+        }
+    }
+}
+
+impl From<SketchSplit> for SketchSet {
+    fn from(s: SketchSplit) -> Self {
+        SketchSet::Synthetic(s)
+    }
+}
+
 /// The queries of one split, ready to score.
 #[derive(Clone, Debug)]
 pub struct EvalSet {
     pub dataset: VmrdDataset,
-    pub split: SketchSplit,
+    pub sketch_set: SketchSet,
     pub images: Vec<EvalImage>,
     sketches: HashMap<Category, Vec<(String, Strokes)>>,
+}
+
+fn read_sketch_file(p: &Path) -> Result<Vec<(String, Strokes)>, LoadError> {
+    let f = std::fs::File::open(p).map_err(|source| LoadError::Io {
+        file: p.display().to_string(),
+        source,
+    })?;
+    Ok(
+        read_quickdraw_ndjson(std::io::BufReader::new(f), &p.display().to_string())
+            .map_err(|e| LoadError::Invalid {
+                file: p.display().to_string(),
+                message: e.to_string(),
+            })?
+            .into_iter()
+            .map(|r: QuickDrawRecord| (r.key_id.clone(), r.strokes()))
+            .collect(),
+    )
 }
 
 /// Score of one query.
@@ -55,13 +126,14 @@ pub struct QueryResult {
 }
 
 impl EvalSet {
-    /// Loads the ground truth of `image_set` and the sketches of `split`. Objects whose name is not
-    /// one of our categories are skipped (counted in the return value's second field).
+    /// Loads the ground truth of `image_set` and the sketches of `sketches`. Objects whose name
+    /// is not one of our categories are skipped (counted in the return value's second field).
     pub fn load(
         root: &Path,
         image_set: &str,
-        split: SketchSplit,
+        sketches: impl Into<SketchSet>,
     ) -> Result<(Self, usize), LoadError> {
+        let sketch_set = sketches.into();
         let dataset = VmrdDataset::open(root)?;
         let ids = dataset.image_set(image_set)?;
         let mut images = Vec::new();
@@ -85,50 +157,75 @@ impl EvalSet {
         }
         let mut sketches = HashMap::new();
         for c in Category::ALL {
-            let p = root
-                .join("sketches")
-                .join(split.name())
-                .join(format!("{}.ndjson", c.name()));
-            let list: Vec<(String, Strokes)> = if p.exists() {
-                let f = std::fs::File::open(&p).map_err(|source| LoadError::Io {
-                    file: p.display().to_string(),
-                    source,
-                })?;
-                read_quickdraw_ndjson(std::io::BufReader::new(f), &p.display().to_string())
-                    .map_err(|e| LoadError::Invalid {
-                        file: p.display().to_string(),
-                        message: e.to_string(),
-                    })?
-                    .into_iter()
-                    .map(|r: QuickDrawRecord| (r.key_id.clone(), r.strokes()))
-                    .collect()
-            } else {
-                Vec::new()
+            let list = match &sketch_set {
+                SketchSet::Human(h) => human_sketches(c, *h)
+                    .iter()
+                    .map(|s| (s.key_id.clone(), s.strokes.clone()))
+                    .collect(),
+                SketchSet::Synthetic(split) => {
+                    let p = root
+                        .join("sketches")
+                        .join(format!("synthetic-{}", split.name()))
+                        .join(format!("{}.ndjson", c.name()));
+                    let list = if p.exists() {
+                        read_sketch_file(&p)?
+                    } else {
+                        Vec::new()
+                    };
+                    // A dataset from elsewhere may lack our sketch files: the generator's.
+                    if list.is_empty() {
+                        (0..20)
+                            .map(|i| {
+                                (
+                                    crate::sketches::sketch_key_id(c, *split, i),
+                                    generate_sketch(c, *split, i),
+                                )
+                            })
+                            .collect()
+                    } else {
+                        list
+                    }
+                }
+                SketchSet::Folder(dir) => {
+                    let p = dir.join(format!("{}.ndjson", c.name()));
+                    if p.exists() {
+                        read_sketch_file(&p)?
+                    } else {
+                        Vec::new()
+                    }
+                }
             };
-            // A dataset from elsewhere may lack our sketch files: fall back to the generator.
-            let list = if list.is_empty() {
-                (0..20)
-                    .map(|i| {
-                        (
-                            crate::sketches::sketch_key_id(c, split, i),
-                            generate_sketch(c, split, i),
-                        )
-                    })
-                    .collect()
-            } else {
-                list
-            };
-            sketches.insert(c, list);
+            if !list.is_empty() {
+                sketches.insert(c, list);
+            }
+        }
+        if sketches.is_empty() {
+            return Err(LoadError::Missing {
+                file: sketch_set.name(),
+                what: "sketches: no <category>.ndjson file with a sketch of our categories".into(),
+            });
+        }
+        // A category nobody drew asks no queries.
+        for img in &mut images {
+            img.by_category.retain(|c, _| sketches.contains_key(c));
         }
         Ok((
             Self {
                 dataset,
-                split,
+                sketch_set,
                 images,
                 sketches,
             },
             unknown,
         ))
+    }
+
+    /// The categories that have sketches to ask with.
+    pub fn sketched_categories(&self) -> Vec<Category> {
+        Category::ALL
+            .into_iter()
+            .filter(|c| self.sketches.contains_key(c))
+            .collect()
     }
 
     /// Number of queries.
@@ -146,9 +243,11 @@ impl EvalSet {
         for img in &self.images {
             for (&category, gts) in &img.by_category {
                 let list = &self.sketches[&category];
-                let pick =
-                    (mix64(fxhash(&img.id) ^ ((category.index() as u64) << 56) ^ self.split as u64)
-                        % list.len() as u64) as usize;
+                let pick = (mix64(
+                    fxhash(&img.id)
+                        ^ ((category.index() as u64) << 56)
+                        ^ self.sketch_set.pick_tag(),
+                ) % list.len() as u64) as usize;
                 let (key, sketch) = &list[pick];
                 let q = Query {
                     image_id: &img.id,
@@ -187,6 +286,17 @@ impl EvalSet {
             e.1 += 1;
         }
         by.into_iter().map(|(n, (hit, q))| (n, hit, q)).collect()
+    }
+
+    /// R@1 per asked category: `(category, top-1 hits, queries)`, in category order.
+    pub fn top1_by_category(results: &[QueryResult]) -> Vec<(Category, usize, usize)> {
+        let mut by: BTreeMap<Category, (usize, usize)> = BTreeMap::new();
+        for r in results {
+            let e = by.entry(r.category).or_default();
+            e.0 += r.correct.first().copied().unwrap_or(false) as usize;
+            e.1 += 1;
+        }
+        by.into_iter().map(|(c, (hit, q))| (c, hit, q)).collect()
     }
 
     /// The sketch-agnostic baseline: ground-truth grasps drawn at random from all objects in the

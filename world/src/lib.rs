@@ -6,6 +6,8 @@
 //!   publishes them; the simulated robot judges grasps against them with [`is_correct`].
 //! - [`generate_sketch`]: freehand-style sketches per category on QuickDraw's 0-255 scale, with
 //!   disjoint train / testA / testB sets, and a QuickDraw ndjson writer.
+//! - [`human_sketches`]: real Quick, Draw! sketches of the eight categories in a fixed train /
+//!   validation / testA / testB split, the 18 pretraining categories, and [`SketchAugment`].
 //! - Loaders: VMRD ([`vmrd`]), GraspNet-1Billion rectangles ([`graspnet`]), Cornell ([`cornell`]).
 //! - Metrics ([`metrics`]): rotated-rectangle Jaccard, the paper's correctness rule, P@k and R@k.
 //!
@@ -18,6 +20,7 @@
 //! }
 //! ```
 
+pub mod augment;
 pub mod camera;
 pub mod category;
 pub mod cornell;
@@ -25,6 +28,7 @@ pub mod dataset;
 pub mod draw;
 pub mod eval;
 pub mod graspnet;
+pub mod human;
 pub mod metrics;
 mod noise;
 pub mod scene;
@@ -32,8 +36,10 @@ mod shapes;
 pub mod sketches;
 pub mod vmrd;
 
+pub use augment::SketchAugment;
 pub use camera::{CameraPose, Intrinsics};
 pub use category::{Category, UnknownCategory};
+pub use human::{human_sketches, pretrain_sketches, HumanSketch, HumanSplit};
 pub use metrics::{grasp_matches, is_correct, jaccard, Metrics};
 pub use scene::{Instance, Scene, SceneConfig, SceneError, TableGrasp};
 pub use sketches::{generate_sketch, SketchSplit, Strokes};

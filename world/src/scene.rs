@@ -22,7 +22,7 @@ pub const GRIPPER_MAX_OPENING_MM: f32 = 85.0;
 pub const JAW_SIZE_MM: f32 = 20.0;
 /// Clearance added to the object's width for the opening; shrunk (down to 2 mm) near the maximum.
 pub const GRASP_MARGIN_MM: f32 = 10.0;
-const MIN_MARGIN_MM: f32 = 2.0;
+pub(crate) const MIN_MARGIN_MM: f32 = 2.0;
 
 /// What to generate. Sizes are in pixels; intrinsics scale with the width.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -188,7 +188,10 @@ impl ObjectModel {
                 };
                 (
                     Shape::Cup {
-                        r: rng.random_range(37.5..45.0),
+                        // At most 80 mm across, so every cup can be grasped across its body
+                        // (opening 85 mm with at least 5 mm of margin): wider cups used to lose
+                        // their body grasps while look-alikes 1 px narrower kept them.
+                        r: rng.random_range(32.5..40.0),
                         wall: rng.random_range(3.0..4.5),
                         h: rng.random_range(90.0..100.0),
                         handle_len: rng.random_range(20.0..28.0),
@@ -875,6 +878,25 @@ fn toothpaste_half_width(w0: f32, w1: f32, s: f32) -> f32 {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn every_grasp_axis_opens_within_the_gripper_with_its_margin() {
+        // An axis too wide for the gripper gets no grasp; then two objects that look alike can
+        // differ in their annotation by a pixel (the cup's body did, until its size was bounded).
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        for _ in 0..200 {
+            for c in Category::ALL {
+                for g in ObjectModel::random(c, &mut rng).grasp_axes() {
+                    assert!(
+                        g.width_mm + crate::scene::MIN_MARGIN_MM
+                            <= crate::scene::GRIPPER_MAX_OPENING_MM,
+                        "{c}: a {} mm axis",
+                        g.width_mm
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn every_grasp_axis_centre_lies_on_its_object() {

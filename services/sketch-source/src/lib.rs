@@ -2,7 +2,8 @@
 //!
 //! Sketches come from files (QuickDraw ndjson / `.bin`, stroke JSON: `PATH` or `PATH#INDEX`) or
 //! from the built-in procedural sketches (`builtin:CATEGORY[:SPLIT[:INDEX]]`, e.g.
-//! `builtin:banana:testA:3`). With several `--sketch` and `--every N`, the target switches to the
+//! `builtin:banana:testA:3`), or from the shipped human Quick, Draw! sketches
+//! (`human:CATEGORY[:SPLIT[:INDEX]]`, split train / validation / testA / testB). With several `--sketch` and `--every N`, the target switches to the
 //! next sketch after every N frames: a new query id, which the encoder and detector pick up
 //! while the pipeline runs.
 //!
@@ -33,7 +34,8 @@ const NAME: &str = "sketch-source";
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// A sketch: `PATH[#INDEX]` or `builtin:CATEGORY[:SPLIT[:INDEX]]`; repeat for a schedule.
+    /// A sketch: `PATH[#INDEX]`, `human:CATEGORY[:SPLIT[:INDEX]]` (a real person's drawing) or
+    /// `builtin:CATEGORY[:SPLIT[:INDEX]]` (generated); repeat for a schedule.
     #[arg(long = "sketch", required_unless_present = "watch")]
     pub sketches: Vec<String>,
     /// Live query: a sketch file (`PATH[#INDEX]`, QuickDraw ndjson or stroke JSON). When it
@@ -68,6 +70,39 @@ pub struct LoadedSketch {
 
 /// Loads one `--sketch` spec.
 pub fn load_spec(spec: &str) -> anyhow::Result<LoadedSketch> {
+    if let Some(rest) = spec.strip_prefix("human:") {
+        let mut parts = rest.split(':');
+        let name = parts.next().unwrap_or_default();
+        let category = sketchgrasp_world::Category::from_name(name)
+            .map_err(|e| anyhow::anyhow!("sketch {spec:?}: {e}"))?;
+        let split = match parts.next() {
+            Some(s) => sketchgrasp_world::HumanSplit::from_name(s).with_context(|| {
+                format!("sketch {spec:?}: unknown split {s:?} (train, validation, testA, testB)")
+            })?,
+            None => sketchgrasp_world::HumanSplit::TestA,
+        };
+        let list = sketchgrasp_world::human_sketches(category, split);
+        let index = match parts.next() {
+            Some(i) => i
+                .parse::<usize>()
+                .with_context(|| format!("sketch {spec:?}: index {i:?} is not a number"))?,
+            None => 0,
+        };
+        let Some(sketch) = list.get(index) else {
+            bail!(
+                "sketch {spec:?}: {} {} has {} human sketches (index 0..{})",
+                category.name(),
+                split.name(),
+                list.len(),
+                list.len()
+            );
+        };
+        return Ok(LoadedSketch {
+            spec: spec.to_string(),
+            category: category.name().to_string(),
+            strokes: sketch.strokes.clone(),
+        });
+    }
     if let Some(rest) = spec.strip_prefix("builtin:") {
         let mut parts = rest.split(':');
         let name = parts.next().unwrap_or_default();
@@ -196,6 +231,24 @@ impl WatchedSketch {
 fn to_query(query_id: u64, s: &LoadedSketch) -> anyhow::Result<SketchQuery> {
     let category = Category::new(&s.category)
         .with_context(|| format!("sketch {:?}: category name too long", s.spec))?;
+    // What the encoder would refuse is refused here, so that a bad file keeps the old query.
+    let sketch = sketchgrasp_sketch::Sketch::new(
+        s.strokes
+            .iter()
+            .map(|p| sketchgrasp_sketch::Stroke::new(p.clone()))
+            .collect(),
+    );
+    sketch
+        .validate(sketchgrasp_sketch::CoordRange::Real)
+        .with_context(|| format!("sketch {:?}", s.spec))?;
+    if let Some((lo, hi)) = sketch.bounds() {
+        if (hi[0] - lo[0]).max(hi[1] - lo[1]) <= 0.0 {
+            bail!(
+                "sketch {:?}: every point is at the same place (nothing to encode)",
+                s.spec
+            );
+        }
+    }
     SketchQuery::from_strokes(query_id, category, s.strokes.iter().map(|v| v.as_slice()))
         .with_context(|| format!("sketch {:?}", s.spec))
 }
@@ -231,24 +284,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let schedule = |seq: u64| -> (u64, usize) {
         let round = seq.checked_div(args.every).unwrap_or(0);
         (round + 1, (round % queries.len() as u64) as usize)
-    // What the encoder would refuse is refused here, so that a bad file keeps the old query.
-    let sketch = sketchgrasp_sketch::Sketch::new(
-        s.strokes
-            .iter()
-            .map(|p| sketchgrasp_sketch::Stroke::new(p.clone()))
-            .collect(),
-    );
-    sketch
-        .validate(sketchgrasp_sketch::CoordRange::Real)
-        .with_context(|| format!("sketch {:?}", s.spec))?;
-    if let Some((lo, hi)) = sketch.bounds() {
-        if (hi[0] - lo[0]).max(hi[1] - lo[1]) <= 0.0 {
-            bail!(
-                "sketch {:?}: every point is at the same place (nothing to encode)",
-                s.spec
-            );
-        }
-    }
     };
     // --watch: the live query replaces the schedule; its id grows with every file change.
     let mut live: Option<SketchQuery> = watched.as_ref().map(|_| queries[0]);
@@ -308,6 +343,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let tick = watched
         .as_ref()
         .map(|_| Duration::from_millis(args.watch_interval_ms.max(1)));
+    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
+    rt.announce_ready();
     rt.run(&[attach], tick, |wake| {
         let mut trigger = None;
         match wake {
@@ -343,8 +380,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         current.category.as_str()
                     ),
                 }
-    // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
-    rt.announce_ready();
             }
             Wake::Input(_) => loop {
                 match outcomes.subscriber.receive() {
@@ -372,6 +407,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     }
                 }
             },
+            // A stage (re)started: the frame in flight may have died with its predecessor, and
+            // nothing else would move the loop on before the frame timeout. An outcome for it
+            // that still comes triggers nothing (it is older than the new frame).
+            Wake::PeerReady if args.lockstep && more(triggered + 1) => {
+                log!(
+                    NAME,
+                    "a stage announced itself ready: triggering frame {} now",
+                    triggered + 1
+                );
+                trigger = Some(triggered + 1);
+            }
             Wake::Deadline(_) if args.lockstep && more(triggered + 1) => {
                 log!(
                     NAME,
@@ -407,17 +453,6 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         dir
-            // A stage (re)started: the frame in flight may have died with its predecessor, and
-            // nothing else would move the loop on before the frame timeout. An outcome for it
-            // that still comes triggers nothing (it is older than the new frame).
-            Wake::PeerReady if args.lockstep && more(triggered + 1) => {
-                log!(
-                    NAME,
-                    "a stage announced itself ready: triggering frame {} now",
-                    triggered + 1
-                );
-                trigger = Some(triggered + 1);
-            }
     }
 
     fn stroke_json(word: &str, points: usize) -> String {
@@ -462,27 +497,6 @@ mod tests {
     }
 
     #[test]
-    fn a_watched_file_must_load_at_start() {
-        let dir = scratch("start");
-        let file = dir.join("bad.json");
-        std::fs::write(&file, "nothing").unwrap();
-        assert!(WatchedSketch::open(&file.display().to_string()).is_err());
-        assert!(WatchedSketch::open(&dir.join("missing.json").display().to_string()).is_err());
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-
-    #[test]
-    fn watch_replaces_the_schedule() {
-        let base = ["sketchgrasp-sketch-source", "--prefix", "p_"];
-        let parse = |extra: &[&str]| Args::try_parse_from(base.iter().chain(extra));
-        assert!(parse(&["--watch", "a.json"]).is_ok());
-        assert!(parse(&["--sketch", "builtin:cup"]).is_ok());
-        assert!(parse(&[]).is_err(), "a sketch or --watch is required");
-        assert!(parse(&["--watch", "a.json", "--sketch", "builtin:cup"]).is_err());
-        assert!(parse(&["--watch", "a.json", "--every", "3"]).is_err());
-    }
-}
-    #[test]
     fn a_sketch_the_encoder_would_refuse_is_not_a_query() {
         let sketch = |strokes: Vec<Vec<[f32; 2]>>| LoadedSketch {
             spec: "t.json".into(),
@@ -499,3 +513,42 @@ mod tests {
         assert!(to_query(2, &sketch(vec![vec![[f32::NAN, 0.0]]])).is_err());
     }
 
+    #[test]
+    fn a_watched_file_must_load_at_start() {
+        let dir = scratch("start");
+        let file = dir.join("bad.json");
+        std::fs::write(&file, "nothing").unwrap();
+        assert!(WatchedSketch::open(&file.display().to_string()).is_err());
+        assert!(WatchedSketch::open(&dir.join("missing.json").display().to_string()).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn watch_replaces_the_schedule() {
+        let base = ["sketchgrasp-sketch-source", "--prefix", "p_"];
+        let parse = |extra: &[&str]| Args::try_parse_from(base.iter().chain(extra));
+        assert!(parse(&["--watch", "a.json"]).is_ok());
+        assert!(parse(&["--sketch", "builtin:cup"]).is_ok());
+        assert!(parse(&["--sketch", "human:cup:testB:2"]).is_ok());
+        assert!(parse(&[]).is_err(), "a sketch or --watch is required");
+        assert!(parse(&["--watch", "a.json", "--sketch", "builtin:cup"]).is_err());
+        assert!(parse(&["--watch", "a.json", "--every", "3"]).is_err());
+    }
+
+    #[test]
+    fn human_specs_load_the_shipped_split_and_name_what_is_wrong() {
+        let s = load_spec("human:banana:testA:1").unwrap();
+        assert_eq!(s.category, "banana");
+        let want = &sketchgrasp_world::human_sketches(
+            sketchgrasp_world::Category::Banana,
+            sketchgrasp_world::HumanSplit::TestA,
+        )[1];
+        assert_eq!(s.strokes, want.strokes);
+        assert_eq!(load_spec("human:cup").unwrap().category, "cup");
+        let e = load_spec("human:banana:testA:999").unwrap_err().to_string();
+        assert!(e.contains("has 6 human sketches"), "{e}");
+        let e = load_spec("human:banana:testC").unwrap_err().to_string();
+        assert!(e.contains("unknown split"), "{e}");
+        assert!(load_spec("human:spoon").is_err());
+    }
+}
