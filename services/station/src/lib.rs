@@ -8,8 +8,10 @@
 //!   under a mutex and bumps a version on a `tokio::sync::watch` channel; it never waits on the
 //!   web side, so no client can slow the graph (outcomes are a no-drop service: a stalled
 //!   subscriber would stall the executor);
-//! - a publisher thread with its own iceoryx2 node, which sends each accepted sketch as the next
-//!   query the moment it is posted (the WaitSet loop cannot be woken by a channel);
+//! - a publisher thread with its own iceoryx2 node and WaitSet loop, which sends each accepted
+//!   sketch as the next query within [`PUBLISH_TICK_MS`] (a WaitSet cannot wait on a channel,
+//!   so it looks on a short tick) and, like every service, re-delivers the current query to a
+//!   stage that restarts;
 //! - a tokio runtime with the web server ([`http`]) and the Foxglove server ([`fox`]).
 //!
 //! The token is random per run (or read from `--token-file`, which `sketchgrasp station` writes
@@ -39,6 +41,8 @@ pub mod state;
 use state::{Frame, Outcome, Query, State};
 
 const NAME: &str = "station";
+/// How often the publisher looks for posted sketches (the most a send waits).
+const PUBLISH_TICK_MS: u64 = 10;
 
 #[derive(clap::Parser, Clone, Debug)]
 #[command(
@@ -110,7 +114,7 @@ fn publisher(
         let out = rt.output::<SketchQuery>(names::SKETCH_QUERY)?;
         Ok((rt, out))
     });
-    let (_rt, out) = match opened {
+    let (rt, out) = match opened {
         Ok(x) => {
             let _ = ready.send(Ok(()));
             x
@@ -120,7 +124,9 @@ fn publisher(
             return;
         }
     };
-    while let Ok(s) = submits.recv() {
+    // A WaitSet loop (not a blocking recv), so that the runtime re-delivers the current query
+    // to a stage that restarts; the channel is looked at on a short tick.
+    let publish = |s: http::Submit| {
         let q = *s.query;
         let sent = (|| -> anyhow::Result<u64> {
             let mut sample = out.publisher.loan_uninit()?;
@@ -169,7 +175,15 @@ fn publisher(
                 let _ = s.done.send(Err(format!("{e:#}")));
             }
         }
-    }
+    };
+    let tick = Duration::from_millis(PUBLISH_TICK_MS);
+    let _ = rt.run(&[], Some(tick), |_| loop {
+        match submits.try_recv() {
+            Ok(s) => publish(s),
+            Err(mpsc::TryRecvError::Empty) => return Flow::Continue,
+            Err(mpsc::TryRecvError::Disconnected) => return Flow::Stop,
+        }
+    });
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
