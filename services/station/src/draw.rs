@@ -2,19 +2,17 @@
 
 use sketchgrasp_ipc_types::GraspRect;
 
-/// The four corners in image pixels, in order around the rectangle (the same rule as
-/// `sketchgrasp_model::grasp::Grasp::corners`: θ counter-clockwise on screen).
+/// The four corners in image pixels, in order around the rectangle: the model's own rule.
 pub fn corners(g: &GraspRect) -> [[f32; 2]; 4] {
-    let t = g.theta_deg.to_radians();
-    let (ux, uy) = (t.cos(), -t.sin());
-    let (vx, vy) = (-uy, ux);
-    let (a, b) = (g.w / 2.0, g.h / 2.0);
-    [
-        [g.x - a * ux - b * vx, g.y - a * uy - b * vy],
-        [g.x + a * ux - b * vx, g.y + a * uy - b * vy],
-        [g.x + a * ux + b * vx, g.y + a * uy + b * vy],
-        [g.x - a * ux + b * vx, g.y - a * uy + b * vy],
-    ]
+    sketchgrasp_model::grasp::Grasp {
+        x: g.x,
+        y: g.y,
+        w: g.w,
+        h: g.h,
+        theta_deg: g.theta_deg,
+        score: g.score,
+    }
+    .corners()
 }
 
 /// Outlines `g` in `color`, `thickness` pixels wide; parts outside the image are clipped.
