@@ -14,6 +14,33 @@ pub struct GraspNetRect {
     pub object_id: i64,
 }
 
+/// Checks that a `.npy` header's stated length lies inside the file before `npyz` allocates it:
+/// magic, version 1.x (u16 length at byte 8) or 2.x/3.x (u32 at byte 8).
+fn npy_header_fits(bytes: &[u8]) -> Result<(), String> {
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err("not a .npy file: no \\x93NUMPY magic".into());
+    }
+    let (start, len) = match bytes[6] {
+        1 => (10, u16::from_le_bytes([bytes[8], bytes[9]]) as usize),
+        2 | 3 if bytes.len() >= 12 => (
+            12,
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+        ),
+        v => {
+            return Err(format!(
+                "not a .npy file: format version {v} unknown or cut short"
+            ))
+        }
+    };
+    if start + len > bytes.len() {
+        return Err(format!(
+            "not a .npy file: its header says {len} bytes, the file has {} after the preamble",
+            bytes.len() - start
+        ));
+    }
+    Ok(())
+}
+
 /// Parses the bytes of a GraspNet rectangle `.npy`; errors name the file and, for bad values, the
 /// row.
 pub fn parse_graspnet_npy(bytes: &[u8], file: &str) -> Result<Vec<GraspNetRect>, LoadError> {
@@ -21,11 +48,20 @@ pub fn parse_graspnet_npy(bytes: &[u8], file: &str) -> Result<Vec<GraspNetRect>,
         file: file.to_string(),
         message,
     };
+    npy_header_fits(bytes).map_err(invalid)?;
     let npy = npyz::NpyFile::new(bytes).map_err(|e| invalid(format!("not a .npy file: {e}")))?;
     let shape = npy.shape().to_vec();
     if shape.len() != 2 || shape[1] != 7 {
         return Err(invalid(format!(
             "expected an N×7 array, found shape {shape:?}"
+        )));
+    }
+    // npyz allocates what the shape says: the data must be in the file first.
+    let stated = shape[0].saturating_mul(7).saturating_mul(4);
+    if stated > bytes.len() as u64 {
+        return Err(invalid(format!(
+            "the shape {shape:?} needs at least {stated} bytes of data, the file has {}",
+            bytes.len()
         )));
     }
     if npy.order() != npyz::Order::C {
@@ -109,6 +145,33 @@ mod tests {
         w.extend(data.iter().copied()).unwrap();
         w.finish().unwrap();
         buf
+    }
+
+    #[test]
+    fn a_stated_size_past_the_file_is_an_error_not_an_allocation() {
+        // The fuzzer's input (its first byte picked the reader): a format-2 header claiming
+        // 3.6 GB.
+        let found = &include_bytes!("../../fuzz/regressions/dataset_readers-graspnet-npy-oom")[1..];
+        let e = parse_graspnet_npy(found, "fuzz.npy")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fuzz.npy") && e.contains("header says"), "{e}");
+        // A well-formed header whose shape asks for 2^40 rows of a 28-byte file's data.
+        let plain = npy_f32(&[1, 7], &[0.0; 7]);
+        let at = plain.windows(7).position(|w| w == b"(1, 7, ").unwrap();
+        let mut huge = plain[..at].to_vec();
+        huge.extend_from_slice(b"(1099511627776, 7, ");
+        huge.extend_from_slice(&plain[at + 7..]);
+        let header_len = u16::from_le_bytes([plain[8], plain[9]]) as usize + 12;
+        huge[8..10].copy_from_slice(&(header_len as u16).to_le_bytes());
+        let e = parse_graspnet_npy(&huge, "huge.npy")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("needs at least"), "{e}");
+        for cut in [0, 5, 9, 11] {
+            let e = parse_graspnet_npy(&found[..cut], "cut.npy").unwrap_err();
+            assert!(e.to_string().contains("not a .npy"), "{cut}: {e}");
+        }
     }
 
     #[test]
