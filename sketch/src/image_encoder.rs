@@ -54,33 +54,35 @@ fn invalid(name: &str, reason: String) -> WeightsError {
     }
 }
 
-fn check_config(config: &SketchEncoderConfig) -> Result<&TrunkConfig, WeightsError> {
-    let trunk = config.raster_trunk.as_ref().ok_or_else(|| {
-        invalid(
-            "sketch_cnn",
-            "the image sketch encoder needs sketch.raster_trunk in the config".into(),
-        )
-    })?;
-    if config.raster_size < 32 || !config.raster_size.is_multiple_of(16) {
-        return Err(invalid(
-            "sketch_cnn",
-            format!(
-                "raster_size {} must be a multiple of 16, at least 32",
-                config.raster_size
-            ),
-        ));
-    }
-    Ok(trunk)
-}
-
 impl ImageSketchEncoder {
+    /// The raster trunk of `config`, once the image variant's settings are checked (a raster
+    /// trunk present; `raster_size` a multiple of 16, at least 32). Training checks with this too.
+    pub fn check_config(config: &SketchEncoderConfig) -> Result<&TrunkConfig, WeightsError> {
+        let trunk = config.raster_trunk.as_ref().ok_or_else(|| {
+            invalid(
+                "sketch_cnn",
+                "the image sketch encoder needs sketch.raster_trunk in the config".into(),
+            )
+        })?;
+        if config.raster_size < 32 || !config.raster_size.is_multiple_of(16) {
+            return Err(invalid(
+                "sketch_cnn",
+                format!(
+                    "raster_size {} must be a multiple of 16, at least 32",
+                    config.raster_size
+                ),
+            ));
+        }
+        Ok(trunk)
+    }
+
     /// Takes the `sketch_cnn.*` tensors from `weights`.
     pub fn new(
         config: &SketchEncoderConfig,
         channels: usize,
         weights: &mut Weights,
     ) -> Result<Self, WeightsError> {
-        let trunk_config = check_config(config)?;
+        let trunk_config = Self::check_config(config)?;
         let trunk = Trunk::new(trunk_config, weights, "sketch_cnn.")?;
         let ct = trunk_config.out_channels();
         let w = weights.take("sketch_cnn.proj.weight", &[channels, ct])?;
@@ -102,7 +104,7 @@ impl ImageSketchEncoder {
         seed: u64,
     ) -> Result<Vec<NamedTensor>, WeightsError> {
         use rand::{Rng, SeedableRng};
-        let trunk_config = check_config(config)?;
+        let trunk_config = Self::check_config(config)?;
         let mut t: Vec<NamedTensor> = Trunk::random_weights(trunk_config, seed)
             .into_iter()
             .map(|mut x| {

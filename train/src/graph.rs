@@ -6,6 +6,7 @@
 //! so training does not wait on it, and [`SketchGraph::from_parts`] takes any graph built elsewhere.
 
 use crate::error::{Result, TrainError};
+use sketchgrasp_sketch::StrokeGraph;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct SketchGraph {
@@ -47,6 +48,37 @@ impl SketchGraph {
             ));
         }
         Ok(())
+    }
+
+    /// The same graph as the sketch crate's [`StrokeGraph`] (what its rasteriser and encoders
+    /// take): an edge `[i, j]` per neighbour `j ≠ i` of `i`; strokes are the runs of nodes linked
+    /// to their predecessor (how [`Self::from_strokes`] and the sketch crate lay them out).
+    pub fn to_stroke_graph(&self) -> StrokeGraph {
+        let mut stroke = 0u32;
+        let stroke_ids = (0..self.nodes.len())
+            .map(|i| {
+                if i > 0 && !self.neighbours[i].contains(&(i - 1)) {
+                    stroke += 1;
+                }
+                stroke
+            })
+            .collect();
+        let edges = self
+            .neighbours
+            .iter()
+            .enumerate()
+            // A graph from `dataset_data::graph_of` lists the node itself too (the GCN's N(i)).
+            .flat_map(|(i, nb)| {
+                nb.iter()
+                    .filter(move |&&j| j != i)
+                    .map(move |&j| [i as u32, j as u32])
+            })
+            .collect();
+        StrokeGraph {
+            nodes: self.nodes.clone(),
+            stroke_ids,
+            edges,
+        }
     }
 
     /// Strokes on the 0-255 scale → graph, at most `max_nodes` nodes (longest strokes kept whole
@@ -165,6 +197,31 @@ mod tests {
         assert_eq!(g.neighbours, vec![vec![1], vec![0, 2], vec![1], vec![]]);
         assert_eq!(g.nodes[1], [1.0, 0.0]);
         assert_eq!(g.nodes[2], [1.0, 0.5]);
+    }
+
+    #[test]
+    fn the_sketch_crates_graph_comes_back_whole() {
+        // As `dataset_data::graph_of` converts it (N(i), the node itself first), then back.
+        let original = StrokeGraph::from_strokes(&[
+            (0, vec![[0.0, 0.0], [1.0, 0.0], [1.0, 0.5]]),
+            (1, vec![[0.1, 0.1]]),
+            (2, vec![[0.0, 0.9], [0.5, 0.9]]),
+        ]);
+        let nb = original.neighbours();
+        let g = SketchGraph::from_parts(
+            original.nodes.clone(),
+            (0..original.num_nodes())
+                .map(|i| nb.of(i).iter().map(|&j| j as usize).collect())
+                .collect(),
+        )
+        .unwrap();
+        let mut back = g.to_stroke_graph();
+        assert_eq!(back.nodes, original.nodes);
+        assert_eq!(back.stroke_ids, vec![0, 0, 0, 1, 2, 2]);
+        let mut want = original.edges.clone();
+        want.sort();
+        back.edges.sort();
+        assert_eq!(back.edges, want);
     }
 
     #[test]

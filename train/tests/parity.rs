@@ -1,8 +1,11 @@
 //! The candle network and the faer runtime (`sketchgrasp-detector`) on the same weights and inputs
-//! agree on Fc, Fs, the RPN outputs and the final grasps, within 1e-4 relative.
+//! agree on Fc, Fs, the RPN outputs and the final grasps, within 1e-4 relative, with either sketch
+//! encoder (the GCN, or the image variant: rasterised sketch through its own trunk).
 
 use candle_core::Tensor;
-use sketchgrasp_model::config::{BatchNormStats, ModelConfig, RoiDecode, TrunkConfig};
+use sketchgrasp_model::config::{
+    BatchNormStats, ModelConfig, RoiDecode, SketchEncoderKind, TrunkConfig,
+};
 use sketchgrasp_sketch::{preprocess, PreprocessConfig, Sketch, Stroke};
 use sketchgrasp_train::net::Network;
 use sketchgrasp_train::{infer, trainer, world_data};
@@ -106,29 +109,127 @@ fn agree_with(decode: RoiDecode, output_stride: usize, batch_norm: BatchNormStat
     cfg.roi_head.decode = decode;
     cfg.trunk.output_stride = output_stride;
     cfg.trunk.batch_norm = batch_norm;
-    let net = Network::new(&cfg, 7).unwrap();
     let head_scale = match batch_norm {
         BatchNormStats::Running => 10.0,
         BatchNormStats::Image => 1.0,
     };
+    agree_on_config(&cfg, head_scale, &[(Category::Mouse, 3)]);
+}
+
+/// The image sketch encoder: a small raster trunk (basic [1, 1, 1], width 16, 64-pixel rasters).
+fn image_sketch_config(raster_batch_norm: BatchNormStats) -> ModelConfig {
+    let mut cfg = small_config();
+    cfg.roi_head.decode = RoiDecode::BestClass;
+    cfg.trunk.output_stride = 8;
+    cfg.sketch.kind = SketchEncoderKind::Image;
+    cfg.sketch.raster_size = 64;
+    cfg.sketch.raster_trunk = Some(TrunkConfig {
+        layers: [1, 1, 1],
+        batch_norm: raster_batch_norm,
+        ..TrunkConfig::resnet18(16)
+    });
+    cfg
+}
+
+/// The image variant's Fs is signed and larger than the GCN's (no ReLU after `sketch_cnn.proj`):
+/// the head's spread of 10 would saturate the scores into ties, so these tests spread it by 1.
+const FEW_SKETCHES: [(Category, u64); 3] = [
+    (Category::Mouse, 3),
+    (Category::Banana, 1),
+    (Category::Knife, 4),
+];
+
+#[test]
+fn candle_and_runtime_agree_with_the_image_sketch_encoder() {
+    agree_on_config(
+        &image_sketch_config(BatchNormStats::Running),
+        1.0,
+        &FEW_SKETCHES,
+    );
+}
+
+#[test]
+fn candle_and_runtime_agree_with_the_image_sketch_encoder_at_each_rasters_statistics() {
+    agree_on_config(
+        &image_sketch_config(BatchNormStats::Image),
+        1.0,
+        &FEW_SKETCHES,
+    );
+}
+
+#[test]
+fn an_image_sketch_model_holds_the_runtimes_tensors_only() {
+    let cfg = image_sketch_config(BatchNormStats::Running);
+    let net = Network::new(&cfg, 7).unwrap();
+    let names: Vec<String> = net.params.export().into_keys().collect();
+    assert!(names
+        .iter()
+        .any(|n| n == "sketch_cnn.layer3.0.downsample.0.weight"));
+    assert!(names.iter().any(|n| n == "sketch_cnn.proj.bias"));
+    assert!(!names.iter().any(|n| n.starts_with("sketch.")), "{names:?}");
+    assert!(net
+        .sketch_vars()
+        .keys()
+        .all(|n| n.starts_with("sketch_cnn.")));
+    // A raster side the runtime refuses is refused here, by name.
+    let mut bad = cfg.clone();
+    bad.sketch.raster_size = 72;
+    let err = Network::new(&bad, 7).err().expect("raster_size 72 refused");
+    assert!(err.to_string().contains("raster_size 72"), "{err}");
+    bad.sketch.raster_size = 64;
+    bad.sketch.raster_trunk = None;
+    let err = Network::new(&bad, 7)
+        .err()
+        .expect("no raster trunk refused");
+    assert!(err.to_string().contains("raster_trunk"), "{err}");
+}
+
+/// Exports `cfg` with randomised weights, loads it in the runtime, and compares Fc, Fs (the
+/// candle side as one batch of all `sketches`), the RPN and the grasps for each sketch.
+fn agree_on_config(cfg: &ModelConfig, head_scale: f32, sketches: &[(Category, u64)]) {
+    let net = Network::new(cfg, 7).unwrap();
     randomised(&net, head_scale);
     let dir = tempfile::tempdir().unwrap();
     trainer::export_model(&net, dir.path()).unwrap();
     let runtime = sketchgrasp_detector::Network::load(dir.path()).unwrap();
-
     let scene = Scene::generate(&SceneConfig::with_size(128, 96), 5).unwrap();
-    let rgb: Vec<f32> = scene.rgb.iter().map(|&v| v as f32 / 255.0).collect();
     let pre = PreprocessConfig::from(&cfg.sketch);
-    let graph = world_data::sketch_graph(Category::Mouse, SketchSplit::TestA, 3, &pre).unwrap();
-    let ours = infer::detect(&net, &rgb, 128, 96, &graph).unwrap();
-
-    let fc = runtime.encode_image(&scene.rgb, 128, 96).unwrap();
-    let strokes = generate_sketch(Category::Mouse, SketchSplit::TestA, 3);
-    let sketch = Sketch::new(strokes.into_iter().map(Stroke::new).collect());
-    let fs = runtime
-        .encode_graph(&preprocess(&sketch, &pre).unwrap())
+    let graphs: Vec<_> = sketches
+        .iter()
+        .map(|&(c, i)| world_data::sketch_graph(c, SketchSplit::TestA, i, &pre).unwrap())
+        .collect();
+    let batch = net
+        .sketch(&graphs.iter().collect::<Vec<_>>(), false)
         .unwrap();
-    let q = runtime.fold_query(&fs).unwrap();
+    for (k, (&(category, index), graph)) in sketches.iter().zip(&graphs).enumerate() {
+        let strokes = generate_sketch(category, SketchSplit::TestA, index);
+        let sketch = Sketch::new(strokes.into_iter().map(Stroke::new).collect());
+        let fs = runtime
+            .encode_graph(&preprocess(&sketch, &pre).unwrap())
+            .unwrap();
+        let batched: Vec<f32> = batch.get(k).unwrap().to_vec1().unwrap();
+        let e = max_rel(&fs, &batched);
+        assert!(
+            e < 1e-4,
+            "Fs of {category:?} #{index} in a batch differs: {e}"
+        );
+        agree_on_scene(cfg, &net, &runtime, &scene, graph, &fs);
+    }
+}
+
+fn agree_on_scene(
+    cfg: &ModelConfig,
+    net: &Network,
+    runtime: &sketchgrasp_detector::Network,
+    scene: &Scene,
+    graph: &sketchgrasp_train::graph::SketchGraph,
+    fs: &[f32],
+) {
+    let output_stride = cfg.trunk.output_stride;
+    let rgb: Vec<f32> = scene.rgb.iter().map(|&v| v as f32 / 255.0).collect();
+    let ours = infer::detect(net, &rgb, 128, 96, graph).unwrap();
+    let fc = runtime.encode_image(&scene.rgb, 128, 96).unwrap();
+    let q = runtime.fold_query(fs).unwrap();
     let det = runtime.detect_staged(fc.view(), &q, 100).unwrap();
 
     // Fc: ours is [C, h, w], the runtime's NHWC [h, w, C].
@@ -143,7 +244,7 @@ fn agree_with(decode: RoiDecode, output_stride: usize, batch_norm: BatchNormStat
     }
     let e = max_rel(fc.data(), &ours_nhwc);
     assert!(e < 1e-4, "Fc differs: {e}");
-    let e = max_rel(&fs, &ours.fs);
+    let e = max_rel(fs, &ours.fs);
     assert!(e < 1e-4, "Fs differs: {e}");
     // RPN: ours anchor-major [A·hw] and [A·hw, 4]; the runtime's cell-major [hw, A], [hw, 4A].
     let a = cfg.rpn.num_anchors();
