@@ -4,7 +4,9 @@
 //! Data: `--data synthetic:SEED` draws synthetic-world scenes and train-split sketches from SEED
 //! on the fly (what a CPU run wants: no dataset on disk); `--data DIR` reads a VMRD-layout dataset
 //! (`sketchgrasp world generate` writes one); `--data toy:SEED` is a tiny stand-in world for smoke
-//! runs. `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier,
+//! runs. Either sketch encoder of the config trains: the GCN or the image variant (`sketch.kind`,
+//! e.g. `models/default/image-sketch.toml`).
+//! `--pretrain-sketch N` first trains the sketch encoder alone as a category classifier,
 //! `--pretrain-trunk N` the trunk alone on object crops (synthetic data);
 //! `--init-from DIR` instead starts from trained weights (fine-tuning, e.g. at stride 8).
 //! `--human-sketches SHARE`, `--augment-sketches` and `--pretrain-others` train with real human
@@ -20,6 +22,7 @@
 use crate::data::DataSource;
 use crate::dataset_data::DatasetSource;
 use crate::net::Network;
+use crate::pretrain;
 use crate::toy::ToySource;
 use crate::trainer::{self, TrainConfig};
 use crate::world_data::{SketchMix, WorldSource};
@@ -124,6 +127,20 @@ pub struct Args {
     /// Object crops per trunk-pretraining step.
     #[arg(long, default_value_t = 16)]
     pretrain_trunk_batch: usize,
+    /// Distil the sketch encoder of the `--init-from` model for this many steps: human sketches
+    /// are taught to give the loaded encoder's mean Fs of generated sketches of their category,
+    /// generated ones to keep their Fs; nothing else changes (synthetic data; after the sketch
+    /// pretraining if both are asked). With `--iterations 0` the distilled model is written to
+    /// `--out` at once.
+    #[arg(long, default_value_t = 0)]
+    distill_sketch: u64,
+    /// Human (and as many generated) sketches per category in each distillation step.
+    #[arg(long, default_value_t = 8)]
+    distill_batch: usize,
+    /// Weight of the generated sketches' term in the distillation (keeping their Fs, which the
+    /// detector was trained on) against the human sketches' term.
+    #[arg(long, default_value_t = 4.0)]
+    distill_keep: f32,
     /// Only evaluate the model in `--out` (no training).
     #[arg(long)]
     eval_only: bool,
@@ -169,6 +186,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!(
             "--pretrain-sketch-margin must lie in [0, 1), got {}",
             args.pretrain_sketch_margin
+        );
+    }
+    if !(args.distill_keep.is_finite() && args.distill_keep >= 0.0) {
+        bail!(
+            "--distill-keep must be a number ≥ 0, got {}",
+            args.distill_keep
         );
     }
     if !(args.roi_fg_iou > 0.0 && args.roi_fg_iou < 1.0) {
@@ -262,6 +285,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
              (--data synthetic:SEED)"
         );
     }
+    if args.distill_sketch > 0 && (args.init_from.is_none() || !matches!(data, Data::World(_))) {
+        bail!(
+            "--distill-sketch needs --init-from (its sketch encoder is the teacher) and synthetic \
+             data (--data synthetic:SEED)"
+        );
+    }
     let cfg = TrainConfig {
         iterations: args.iterations,
         seed: args.seed,
@@ -298,6 +327,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "pretrain_others": args.pretrain_others,
         "threads": args.threads,
         "init_from": args.init_from.as_ref().map(|p| p.display().to_string()),
+        "distill_sketch": args.distill_sketch,
+        "distill_batch": args.distill_batch,
+        "distill_keep": args.distill_keep,
     });
     std::fs::write(
         args.out.join("train.json"),
@@ -345,6 +377,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         trainer::init_from(&net, dir).context("--init-from")?;
         eprintln!("initialised from {}", dir.display());
     }
+    // The teacher is the encoder as loaded, before the sketch pretraining moves it.
+    let teacher = if fresh && args.distill_sketch > 0 {
+        Some(crate::distill::Teacher::capture(&net, &*source, cfg.seed)?)
+    } else {
+        None
+    };
     if fresh && cfg.sketch_pretrain_steps > 0 {
         let per_class = cfg.sketch_bn_batch.div_ceil(8).max(4);
         let stage = PretrainStage {
@@ -353,7 +391,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             skipped: "--pretrain-sketch: this data source has no labelled sketches; skipped",
             steps: cfg.sketch_pretrain_steps,
         };
-        stage.run(|on_step| trainer::pretrain_sketch(&net, &*source, &cfg, per_class, on_step))?;
+        stage.run(|on_step| pretrain::pretrain_sketch(&net, &*source, &cfg, per_class, on_step))?;
     }
     if fresh && args.init_from.is_none() && cfg.trunk_pretrain_steps > 0 {
         let batch = args.pretrain_trunk_batch.max(1);
@@ -363,11 +401,53 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             skipped: "--pretrain-trunk: this data source has no object masks; skipped",
             steps: cfg.trunk_pretrain_steps,
         };
-        stage.run(|on_step| trainer::pretrain_trunk(&net, &mut *source, &cfg, batch, on_step))?;
+        stage.run(|on_step| pretrain::pretrain_trunk(&net, &mut *source, &cfg, batch, on_step))?;
+    }
+    if let Some(teacher) = &teacher {
+        distill(&net, teacher, &*source, &cfg, &args)?;
+        if cfg.iterations == 0 {
+            trainer::export_model(&net, &args.out)?;
+            eprintln!("distilled model written to {}", args.out.display());
+            return evaluate(&net, &data, &args);
+        }
     }
     trainer::train(&net, source, &cfg, &args.out, args.resume, &mut on_step)?;
     bar.finish();
     evaluate(&net, &data, &args)
+}
+
+/// The `--distill-sketch` stage with a progress bar and a line per report.
+fn distill(
+    net: &Network,
+    teacher: &crate::distill::Teacher,
+    source: &dyn DataSource,
+    cfg: &TrainConfig,
+    args: &Args,
+) -> anyhow::Result<()> {
+    let pbar = ProgressBar::new(args.distill_sketch);
+    let mut line = |r: &crate::distill::DistillReport| {
+        pbar.set_position(r.step);
+        let text = format!(
+            "sketch distillation step {}: loss {:.4}, held-out human accuracy {:.3} (per-category \
+             mean {:.3}), generated drift {:.4}",
+            r.step, r.loss, r.human_accuracy, r.human_category_mean, r.generated_drift
+        );
+        pbar.println(&text);
+        if pbar.is_hidden() {
+            eprintln!("{text}");
+        }
+    };
+    let settings = crate::distill::DistillSettings {
+        steps: args.distill_sketch,
+        per_class: args.distill_batch.max(1),
+        keep: args.distill_keep,
+    };
+    let last = crate::distill::distill_sketch(net, teacher, source, cfg, settings, &mut line)?;
+    pbar.finish();
+    if last.is_none() {
+        eprintln!("--distill-sketch: this data source has no held-out human sketches; skipped");
+    }
+    Ok(())
 }
 
 /// One pretraining stage's progress: a bar on a terminal, a plain line every 50 steps otherwise,

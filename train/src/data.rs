@@ -70,6 +70,32 @@ pub trait DataSource {
     ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
         Ok(None)
     }
+
+    /// `per_class` human train sketches of each of the eight categories (classes 0-7), drawn
+    /// as training draws them, or `None` when the source has no human sketches.
+    fn human_sketches(
+        &self,
+        _rng: &mut rand_chacha::ChaCha8Rng,
+        _per_class: usize,
+    ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+        Ok(None)
+    }
+
+    /// `per_class` generated train sketches of each of the eight categories (classes 0-7), or
+    /// `None` when the source has no sketch generator.
+    fn generated_sketches(
+        &self,
+        _rng: &mut rand_chacha::ChaCha8Rng,
+        _per_class: usize,
+    ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+        Ok(None)
+    }
+
+    /// Held-out labelled sketches of the eight categories (classes 0-7) on which the sketch
+    /// pretraining reports its accuracy, or `None` when the source has none.
+    fn validation_sketches(&self) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+        Ok(None)
+    }
 }
 
 /// Augmentation strengths.

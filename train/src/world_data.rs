@@ -158,18 +158,11 @@ impl WorldSource {
     /// few-shot limit, augmented when [`SketchMix::augment`] is on. With the default mix it
     /// draws exactly what generated-only training always drew.
     fn train_sketch(&self, rng: &mut ChaCha8Rng, c: Category) -> Result<SketchGraph> {
-        let k = self.sketches_per_class;
         let human = self.mix.human > 0.0 && rng.random::<f32>() < self.mix.human;
         let (strokes, what) = if human {
-            let list = human_sketches(c, HumanSplit::Train);
-            let n = k.map_or(list.len(), |k| (k.max(1) as usize).min(list.len()));
-            let s = &list[rng.random_range(0..n)];
-            (
-                s.strokes.clone(),
-                format!("human {} {}", c.name(), s.key_id),
-            )
+            self.human_strokes(rng, c)
         } else {
-            let idx = match k {
+            let idx = match self.sketches_per_class {
                 Some(k) => rng.random_range(0..k.max(1)),
                 None => rng.random_range(0..1u64 << 40),
             };
@@ -179,6 +172,19 @@ impl WorldSource {
             )
         };
         self.finish(strokes, rng, &what)
+    }
+
+    /// A human train-split sketch of `c` within the few-shot limit, and its name.
+    fn human_strokes(&self, rng: &mut ChaCha8Rng, c: Category) -> (Strokes, String) {
+        let list = human_sketches(c, HumanSplit::Train);
+        let n = self
+            .sketches_per_class
+            .map_or(list.len(), |k| (k.max(1) as usize).min(list.len()));
+        let s = &list[rng.random_range(0..n)];
+        (
+            s.strokes.clone(),
+            format!("human {} {}", c.name(), s.key_id),
+        )
     }
 
     /// The graph of `strokes`, augmented when asked. An augmentation that leaves nothing the
@@ -244,6 +250,54 @@ impl DataSource for WorldSource {
                     let g = self.finish(s.strokes.clone(), rng, &format!("{word} {}", s.key_id))?;
                     out.push((g, (Category::ALL.len() + k) as u32));
                 }
+            }
+        }
+        Ok(Some(out))
+    }
+
+    /// Human train-split sketches (within the few-shot limit), augmented when asked.
+    fn human_sketches(
+        &self,
+        rng: &mut ChaCha8Rng,
+        per_class: usize,
+    ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+        let mut out = Vec::with_capacity(per_class * Category::ALL.len());
+        for c in Category::ALL {
+            for _ in 0..per_class {
+                let (strokes, what) = self.human_strokes(rng, c);
+                out.push((self.finish(strokes, rng, &what)?, c.index() as u32));
+            }
+        }
+        Ok(Some(out))
+    }
+
+    /// Generated train-split sketches at random indices, as generated (never augmented).
+    fn generated_sketches(
+        &self,
+        rng: &mut ChaCha8Rng,
+        per_class: usize,
+    ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+        let mut out = Vec::with_capacity(per_class * Category::ALL.len());
+        for c in Category::ALL {
+            for _ in 0..per_class {
+                let idx = rng.random_range(0..1u64 << 40);
+                let g = sketch_graph(c, SketchSplit::Train, idx, &self.preprocess)?;
+                out.push((g, c.index() as u32));
+            }
+        }
+        Ok(Some(out))
+    }
+
+    /// The human validation split of the eight categories, as drawn (never augmented).
+    fn validation_sketches(&self) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+        let mut out = Vec::new();
+        for c in Category::ALL {
+            for s in human_sketches(c, HumanSplit::Validation) {
+                let what = format!("human {} {}", c.name(), s.key_id);
+                out.push((
+                    strokes_graph(s.strokes.clone(), &self.preprocess, &what)?,
+                    c.index() as u32,
+                ));
             }
         }
         Ok(Some(out))

@@ -6,6 +6,7 @@ use rand::SeedableRng;
 use sketchgrasp_model::config::{ModelConfig, TrunkConfig};
 use sketchgrasp_train::data::{Augment, DataSource, Sample};
 use sketchgrasp_train::net::Network;
+use sketchgrasp_train::pretrain;
 use sketchgrasp_train::toy::ToySource;
 use sketchgrasp_train::trainer::{self, scene_loss, TrainConfig};
 use sketchgrasp_train::TrainError;
@@ -43,6 +44,16 @@ fn tiny_train(iterations: u64) -> TrainConfig {
         },
         ..TrainConfig::default()
     }
+}
+
+/// A copy of every parameter: `Params::export` shares the variables' storage, which the
+/// optimiser overwrites in place.
+fn snapshot(net: &Network) -> std::collections::BTreeMap<String, candle_core::Tensor> {
+    net.params
+        .export()
+        .into_iter()
+        .map(|(k, t)| (k, t.copy().unwrap()))
+        .collect()
 }
 
 fn toy() -> ToySource {
@@ -346,7 +357,7 @@ fn sketch_pretraining_with_a_cosine_margin_separates_the_classes_too() {
         ..tiny_train(0)
     };
     let mut losses = Vec::new();
-    let last = trainer::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, loss, _| {
+    let last = pretrain::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, loss, _| {
         losses.push(loss)
     })
     .unwrap()
@@ -359,13 +370,13 @@ fn sketch_pretraining_with_a_cosine_margin_separates_the_classes_too() {
 #[test]
 fn sketch_pretraining_separates_classes_and_touches_only_the_sketch_encoder() {
     let net = Network::new(&tiny_config(), 4).unwrap();
-    let before = net.params.export();
+    let before = snapshot(&net);
     let cfg = TrainConfig {
         sketch_pretrain_steps: 60,
         ..tiny_train(0)
     };
     let mut accuracies = Vec::new();
-    let last = trainer::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, _, acc| {
+    let last = pretrain::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, _, acc| {
         accuracies.push(acc)
     })
     .unwrap()
@@ -385,7 +396,7 @@ fn sketch_pretraining_separates_classes_and_touches_only_the_sketch_encoder() {
         assert_eq!(diff, 0.0, "{name} changed during sketch pretraining");
     }
     assert!(
-        trainer::pretrain_sketch(&net, &toy(), &cfg, 8, &mut |_, _, _| {})
+        pretrain::pretrain_sketch(&net, &toy(), &cfg, 8, &mut |_, _, _| {})
             .unwrap()
             .is_none(),
         "the toy world has no labelled sketches"
@@ -564,4 +575,132 @@ fn a_stride_16_model_initialises_a_stride_8_run() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("model.safetensors"), "{err}");
+}
+
+/// Eight classes of straight lines at angles k·22.5°: the "generated" sketches are the bare
+/// lines, the "human" ones the same lines shorter or longer, shifted, shaky and with a hook at
+/// one end, so a random encoder does not already put them by their class's generated ones.
+struct AngledLines;
+
+impl AngledLines {
+    fn line(
+        rng: &mut rand_chacha::ChaCha8Rng,
+        class: u32,
+        human: bool,
+    ) -> sketchgrasp_train::graph::SketchGraph {
+        use rand::Rng;
+        let a = class as f32 * std::f32::consts::PI / 8.0;
+        let (dx, dy) = (a.cos(), a.sin());
+        let (len, shift, shake) = if human {
+            (
+                rng.random_range(0.5..1.0f32),
+                rng.random_range(-0.15..0.15f32),
+                0.03f32,
+            )
+        } else {
+            (0.9, 0.0, 0.0)
+        };
+        let mut nodes: Vec<[f32; 2]> = (0..8)
+            .map(|i| {
+                let t = (i as f32 / 7.0 - 0.5) * len;
+                let j = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(-1.0..=1.0f32) * shake;
+                [0.5 + shift + t * dx + j(rng), 0.5 + shift + t * dy + j(rng)]
+            })
+            .collect();
+        if human {
+            let end = nodes[7];
+            nodes.push([end[0] - 0.2 * dy, end[1] + 0.2 * dx]);
+        }
+        let n = nodes.len();
+        let neighbours = (0..n)
+            .map(|i| {
+                [i.checked_sub(1), (i + 1 < n).then_some(i + 1)]
+                    .into_iter()
+                    .flatten()
+                    .collect()
+            })
+            .collect();
+        sketchgrasp_train::graph::SketchGraph::from_parts(nodes, neighbours).unwrap()
+    }
+
+    fn batch(
+        rng: &mut rand_chacha::ChaCha8Rng,
+        per_class: usize,
+        human: bool,
+    ) -> Vec<(sketchgrasp_train::graph::SketchGraph, u32)> {
+        (0..8u32)
+            .flat_map(|k| (0..per_class).map(move |_| k))
+            .map(|k| (Self::line(rng, k, human), k))
+            .collect()
+    }
+}
+
+type Labelled =
+    sketchgrasp_train::error::Result<Option<Vec<(sketchgrasp_train::graph::SketchGraph, u32)>>>;
+
+impl DataSource for AngledLines {
+    fn sample(&mut self, _iteration: u64) -> sketchgrasp_train::error::Result<Sample> {
+        Err(TrainError::Data("sketches only".into()))
+    }
+    fn human_sketches(&self, rng: &mut rand_chacha::ChaCha8Rng, per_class: usize) -> Labelled {
+        Ok(Some(Self::batch(rng, per_class, true)))
+    }
+    fn generated_sketches(&self, rng: &mut rand_chacha::ChaCha8Rng, per_class: usize) -> Labelled {
+        Ok(Some(Self::batch(rng, per_class, false)))
+    }
+    fn validation_sketches(&self) -> Labelled {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(77);
+        Ok(Some(Self::batch(&mut rng, 6, true)))
+    }
+}
+
+#[test]
+fn distillation_puts_human_sketches_by_their_category_and_touches_only_the_sketch_encoder() {
+    use sketchgrasp_train::distill::{distill_sketch, DistillSettings, Teacher};
+    let net = Network::new(&tiny_config(), 4).unwrap();
+    let before = snapshot(&net);
+    let cfg = TrainConfig {
+        lr: 0.1,
+        ..tiny_train(0)
+    };
+    let teacher = Teacher::capture(&net, &AngledLines, 1).unwrap();
+    let mut reports = Vec::new();
+    let settings = DistillSettings {
+        steps: 200,
+        per_class: 4,
+        keep: 4.0,
+    };
+    let last = distill_sketch(&net, &teacher, &AngledLines, &cfg, settings, &mut |r| {
+        reports.push(*r)
+    })
+    .unwrap()
+    .expect("held-out human sketches");
+    let first = reports[0];
+    assert_eq!((first.step, last.step), (0, 200));
+    assert_eq!(
+        first.generated_drift, 0.0,
+        "the teacher is the encoder as loaded"
+    );
+    assert!(
+        last.human_accuracy > first.human_accuracy + 0.25,
+        "held-out human accuracy {} → {}",
+        first.human_accuracy,
+        last.human_accuracy
+    );
+    assert!(
+        last.generated_drift.is_finite() && last.generated_drift < 0.5,
+        "{last:?}"
+    );
+    let after = net.params.export();
+    for (name, t) in before.iter().filter(|(n, _)| !n.starts_with("sketch.")) {
+        let diff: f32 = (t - &after[name])
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert_eq!(diff, 0.0, "{name} changed during the distillation");
+    }
 }
