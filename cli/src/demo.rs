@@ -22,6 +22,7 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 use clap::Parser;
 use sketchgrasp_ipc_types::{frame_source, names, outcome_status, GraspOutcome, Header, Stage};
+use sketchgrasp_profile::latency;
 use sketchgrasp_recorder::replayer::{ReplayOptions, Replayer};
 use sketchgrasp_recording::reader::{Health, Recording};
 use sketchgrasp_recording::replay::{self, Item, Timed};
@@ -79,6 +80,8 @@ pub struct Args {
     pub service: Option<String>,
     #[arg(last = true, hide = true)]
     pub service_args: Vec<String>,
+    #[command(flatten)]
+    pub trace: crate::trace::TraceArgs,
 }
 
 /// Frames a live demo runs when `--frames` is not given.
@@ -338,26 +341,6 @@ pub struct FrameResult {
     pub header: Header,
 }
 
-/// The stage durations (ns) a header carries: each stage's received → published, and end to
-/// end from the camera's published frame to the executor's published outcome.
-pub fn latencies(h: &Header) -> Vec<(&'static str, u64)> {
-    let mut v = Vec::new();
-    for stage in Stage::ALL {
-        let s = h.stamp(stage);
-        if s.received_ns > 0 && s.published_ns >= s.received_ns {
-            v.push((stage.name(), s.published_ns - s.received_ns));
-        }
-    }
-    let (a, b) = (
-        h.stamp(Stage::Camera).published_ns,
-        h.stamp(Stage::GraspExecutor).published_ns,
-    );
-    if a > 0 && b >= a {
-        v.push(("end_to_end", b - a));
-    }
-    v
-}
-
 fn status_name(s: u32) -> &'static str {
     match s {
         outcome_status::HIT => "hit",
@@ -583,6 +566,9 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
     // Subscribe before anything runs, so the first outcome cannot be missed.
     let rt = Runtime::new(&prefix, "demo")?;
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME)?;
+    eprintln!("[demo] iceoryx2 prefix {prefix}");
+    // This process collects the outcomes; the tracer only reads /proc beside it.
+    let collector = args.trace.start(&prefix, false)?;
     // The replay's ports exist before the graph starts, as the camera's would.
     let feeder = match source {
         Some(src) => Some(Feeder::start(
@@ -653,6 +639,7 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
     };
     let outcome = graph.shutdown();
     let replayed = feeder.map(Feeder::finish);
+    let collected = crate::trace::TraceArgs::stop(collector);
     drop(outcomes);
     drop(rt);
     sketchgrasp_service_runtime::remove_run_leftovers(&prefix)?;
@@ -685,59 +672,14 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
             };
         }
     }
+    let headers: Vec<Header> = results.iter().map(|r| r.header).collect();
+    args.trace.write(collected?, &headers, "demo")?;
     Ok(results)
 }
 
-/// p50/p90/p99/max in milliseconds per stage.
-/// The latency table as JSON: `{"<stage>": {"p50", "p90", "p99", "max"}, ...}`.
-pub fn latency_json(table: &[(String, [f64; 4])]) -> serde_json::Map<String, serde_json::Value> {
-    table
-        .iter()
-        .map(|(n, v)| {
-            (
-                n.clone(),
-                serde_json::json!({"p50": v[0], "p90": v[1], "p99": v[2], "max": v[3]}),
-            )
-        })
-        .collect()
-}
-
-pub fn latency_table(results: &[FrameResult]) -> Vec<(String, [f64; 4])> {
-    let mut hists: BTreeMap<&'static str, hdrhistogram::Histogram<u64>> = BTreeMap::new();
-    for r in results {
-        for (stage, ns) in latencies(&r.header) {
-            hists
-                .entry(stage)
-                .or_insert_with(|| {
-                    // 1 ns to 1 h at 3 significant digits.
-                    hdrhistogram::Histogram::new_with_bounds(1, 3_600_000_000_000, 3)
-                        .expect("valid bounds")
-                })
-                .saturating_record(ns.max(1));
-        }
-    }
-    let order: Vec<&str> = Stage::ALL
-        .iter()
-        .map(|s| s.name())
-        .chain(["end_to_end"])
-        .collect();
-    order
-        .into_iter()
-        .filter_map(|name| {
-            hists.get(name).map(|h| {
-                let ms = |v: u64| v as f64 / 1e6;
-                (
-                    name.to_string(),
-                    [
-                        ms(h.value_at_quantile(0.5)),
-                        ms(h.value_at_quantile(0.9)),
-                        ms(h.value_at_quantile(0.99)),
-                        ms(h.max()),
-                    ],
-                )
-            })
-        })
-        .collect()
+/// The demo's latency table: p50/p90/p99/max in milliseconds per stage, then end to end.
+pub fn latency_table(results: &[FrameResult]) -> Vec<latency::Row> {
+    latency::latency_table(results.iter().map(|r| &r.header))
 }
 
 pub fn run(mut args: Args) -> anyhow::Result<()> {
@@ -768,16 +710,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         );
     }
     let table = latency_table(&results);
-    println!(
-        "\n{:<16} {:>9} {:>9} {:>9} {:>9}",
-        "stage (ms)", "p50", "p90", "p99", "max"
-    );
-    for (name, v) in &table {
-        println!(
-            "{name:<16} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
-            v[0], v[1], v[2], v[3]
-        );
-    }
+    print!("\n{}", latency::format_table("stage (ms)", &table));
     let hits = results.iter().filter(|r| r.hit).count();
     // Only synthetic frames have the ground truth the simulated robot judges by.
     let judged = results
@@ -833,7 +766,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
                 })
             })
             .collect();
-        let latency = latency_json(&table);
+        let latency = latency::latency_json(&table);
         let doc =
             serde_json::json!({"frames": frames, "hit_rate": hit_rate, "latency_ms": latency});
         std::fs::write(path, serde_json::to_string_pretty(&doc)?)
@@ -865,28 +798,6 @@ mod tests {
         assert_eq!(
             have, want,
             "regenerate with `sketchgrasp demo --print-graph --model ../models/default`"
-        );
-    }
-
-    #[test]
-    fn latencies_come_from_the_stamps() {
-        let mut h = Header::default();
-        h.stamp_mut(Stage::Camera).published_ns = 100;
-        *h.stamp_mut(Stage::ImageEncoder) = sketchgrasp_ipc_types::StageStamp {
-            received_ns: 110,
-            computed_ns: 150,
-            published_ns: 160,
-        };
-        h.stamp_mut(Stage::GraspExecutor).received_ns = 200;
-        h.stamp_mut(Stage::GraspExecutor).published_ns = 250;
-        let l = latencies(&h);
-        assert_eq!(
-            l,
-            vec![
-                ("image_encoder", 50),
-                ("grasp_executor", 50),
-                ("end_to_end", 150)
-            ]
         );
     }
 }

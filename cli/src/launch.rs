@@ -24,6 +24,8 @@ pub struct Args {
     /// Do not print the nodes' output (lifecycle events are still printed).
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    trace: crate::trace::TraceArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -32,8 +34,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         print_plan(&plan, args.prefix.as_deref());
         return Ok(());
     }
+    // A trace subscribes before the graph starts, so it needs the prefix now.
+    let prefix = match (&args.prefix, &plan.prefix) {
+        (Some(p), _) => Some(p.clone()),
+        (None, PrefixChoice::Fixed(p)) => Some(p.clone()),
+        (None, PrefixChoice::Auto) if args.trace.wanted() => {
+            Some(format!("sglaunch_{}_", std::process::id()))
+        }
+        (None, PrefixChoice::Auto) => None,
+    };
+    let collector = match &prefix {
+        Some(p) => args.trace.start(p, true)?,
+        None => None,
+    };
     let options = LaunchOptions {
-        prefix: args.prefix,
+        prefix,
         print_output: !args.quiet,
         ..LaunchOptions::default()
     };
@@ -43,6 +58,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     shutdown_on_termination_signals(graph.shutdown_handle())
         .context("installing the SIGINT/SIGTERM handler")?;
     let outcome = graph.wait();
+    let collected = crate::trace::TraceArgs::stop(collector)?;
+    args.trace
+        .write(collected, &[], &args.file.display().to_string())?;
     for node in &outcome.nodes {
         let exit = node
             .last_exit

@@ -15,6 +15,8 @@ mod record;
 mod replay;
 mod sketch;
 mod station;
+mod top;
+mod trace;
 mod train;
 mod world;
 
@@ -56,6 +58,10 @@ enum Command {
     Replay(replay::Args),
     /// Summarise an MCAP recording.
     Info(info::Args),
+    /// A running graph's per-stage latency, rate, drops, CPU and memory, live (or once, as JSON).
+    Top(top::Args),
+    /// A recording's per-stage timeline as Chrome trace JSON (Perfetto) or a PNG.
+    Trace(trace::Args),
     /// Benchmarks, side by side with their peers.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -76,6 +82,8 @@ fn main() -> std::process::ExitCode {
         Command::Record(args) => record::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Info(args) => info::run(args),
+        Command::Top(args) => top::run(args),
+        Command::Trace(args) => trace::run(args),
         Command::Bench(cmd) => bench::run(cmd),
     };
     match result {

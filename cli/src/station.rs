@@ -64,6 +64,8 @@ pub struct Args {
     /// Print the graph file for the service binaries (what `launch/station.toml` holds) and exit.
     #[arg(long)]
     pub print_graph: bool,
+    #[command(flatten)]
+    pub trace: crate::trace::TraceArgs,
 }
 
 impl Args {
@@ -286,7 +288,10 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     );
     let file = dir.join("station.toml");
     std::fs::write(&file, text)?;
+    let collector = args.trace.start(&prefix, true)?;
     let result = run_graph(&file, &token, &prefix);
+    let collected = crate::trace::TraceArgs::stop(collector)?;
+    args.trace.write(collected, &[], "station")?;
     let _ = std::fs::remove_dir_all(&dir);
     sketchgrasp_service_runtime::remove_run_leftovers(&prefix)?;
     let left = sketchgrasp_service_runtime::run_leftovers(&prefix);

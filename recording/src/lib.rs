@@ -26,5 +26,6 @@ pub mod model;
 pub mod reader;
 pub mod replay;
 pub mod schemas;
+pub mod stats;
 pub mod walk;
 pub mod writer;

@@ -86,6 +86,10 @@ pub enum SchemaKind {
     Tensor,
     GraspCommand,
     GraspOutcome,
+    /// `/sketchgrasp/latency` ([`crate::stats`]).
+    Latency,
+    /// `/sketchgrasp/processes` ([`crate::stats`]).
+    Processes,
 }
 
 /// A schema record as it goes into the file.
@@ -248,6 +252,12 @@ impl SchemaKind {
                     "required": ["header", "status"]
                 }),
             ),
+            SchemaKind::Latency => {
+                json_schema("sketchgrasp.Latency", crate::stats::latency_schema())
+            }
+            SchemaKind::Processes => {
+                json_schema("sketchgrasp.Processes", crate::stats::processes_schema())
+            }
             SchemaKind::Tensor => json_schema(
                 "sketchgrasp.Tensor",
                 serde_json::json!({
@@ -748,6 +758,8 @@ pub fn known_schema_of_topic(topic: &str) -> Option<SchemaKind> {
         TOPIC_COMMAND => SchemaKind::GraspCommand,
         TOPIC_OUTCOME => SchemaKind::GraspOutcome,
         TOPIC_LOG => SchemaKind::Log,
+        crate::stats::TOPIC_LATENCY => SchemaKind::Latency,
+        crate::stats::TOPIC_PROCESSES => SchemaKind::Processes,
         _ => return None,
     })
 }

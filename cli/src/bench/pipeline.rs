@@ -1,10 +1,11 @@
 //! `sketchgrasp bench pipeline`: the real process graph (the demo's, through `demo::run_graph`)
 //! at a chosen resolution; end-to-end and per-stage latency from the header stamps (HDR
-//! histograms, `demo::latency_table`). Stages are each service's received → published; end to
+//! histograms, `demo::latency_table`); `--trace` writes the run's timeline. Stages are each service's received → published; end to
 //! end is the camera's publish to the executor's publish.
 
 use crate::demo;
 use anyhow::{ensure, Context, Result};
+use sketchgrasp_profile::latency;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -18,8 +19,12 @@ pub struct Args {
     /// Frames to run (the graph is lock-step: one frame in flight).
     #[arg(long, default_value_t = 20)]
     frames: u64,
-    /// Write {"width", "height", "frames", "latency_ms": {STAGE: {"p50", "p90", "p99", "max"},
-    /// "end_to_end": {...}}} here.
+    /// Frames run first and left out of the table: the first frame pays for first-touch page
+    /// faults and buffers each stage allocates once, and was the p99 frame of most short runs.
+    #[arg(long, default_value_t = 2)]
+    warmup: u64,
+    /// Write {"width", "height", "frames", "warmup", "latency_ms": {STAGE: {"p50", "p90", "p99",
+    /// "max"}, "end_to_end": {...}}, "hops_ms": {SERVICE: {...}}} here.
     #[arg(long, value_name = "OUT")]
     json: Option<PathBuf>,
     /// Random weights with this seed instead of the trained model.
@@ -32,6 +37,8 @@ pub struct Args {
     /// Give up when no outcome arrives for this long.
     #[arg(long, default_value_t = 120)]
     timeout_s: u64,
+    #[command(flatten)]
+    trace: crate::trace::TraceArgs,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -41,7 +48,7 @@ pub fn run(args: Args) -> Result<()> {
         "--width and --height must be positive"
     );
     let graph = demo::Args {
-        frames: Some(args.frames),
+        frames: Some(args.frames + args.warmup),
         width: Some(args.width),
         height: Some(args.height),
         categories: ["banana", "cup", "knife", "apple", "mouse"]
@@ -58,33 +65,32 @@ pub fn run(args: Args) -> Result<()> {
         print_graph: false,
         service: None,
         service_args: Vec::new(),
+        trace: args.trace.clone(),
     };
-    let results = demo::run_graph(&graph, true)?;
+    let mut results = demo::run_graph(&graph, true)?;
+    // The trace (written by run_graph) keeps the warm-up frames; the table does not.
+    results.retain(|r| r.seq >= args.warmup);
     let table = demo::latency_table(&results);
     println!(
-        "{}×{}, {} frames ({} outcomes)",
+        "{}×{}, {} frames ({} outcomes) after {} warm-up frame(s)",
         args.width,
         args.height,
         args.frames,
-        results.len()
+        results.len(),
+        args.warmup
     );
-    println!(
-        "{:<16} {:>9} {:>9} {:>9} {:>9}",
-        "stage (ms)", "p50", "p90", "p99", "max"
-    );
-    for (name, v) in &table {
-        println!(
-            "{name:<16} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
-            v[0], v[1], v[2], v[3]
-        );
-    }
+    print!("{}", latency::format_table("stage (ms)", &table));
+    let hops = latency::hop_table(results.iter().map(|r| &r.header));
+    print!("{}", latency::format_table("hop (ms)", &hops));
     if let Some(path) = &args.json {
-        let latency = demo::latency_json(&table);
+        let latency = latency::latency_json(&table);
         let doc = serde_json::json!({
             "width": args.width,
             "height": args.height,
             "frames": args.frames,
+            "warmup": args.warmup,
             "latency_ms": latency,
+            "hops_ms": latency::latency_json(&hops),
         });
         std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;

@@ -8,6 +8,11 @@
 //! SIGINT/SIGTERM (Ctrl-C) end the loop and the file is finished: summary, index, rename from
 //! `.mcap.active`.
 //!
+//! With `grasp/outcome` recorded it also writes, derived from what it receives, one
+//! `/sketchgrasp/latency` message per outcome (the stages' durations from the header stamps) and
+//! each second one `/sketchgrasp/processes` message (every process of the run, CPU% and RSS from
+//! `/proc`); see `sketchgrasp_recording::stats`.
+//!
 //! ```no_run
 //! use clap::Parser;
 //! let args = sketchgrasp_recorder::Args::parse_from([
@@ -26,6 +31,7 @@ use sketchgrasp_ipc_types::{self as ipc, names};
 use sketchgrasp_recording::convert;
 use sketchgrasp_recording::model::{LogLevel, LogLine};
 use sketchgrasp_recording::schemas::{self, Encoded};
+use sketchgrasp_recording::stats;
 use sketchgrasp_recording::writer::{McapWriter, Split, WriterOptions};
 use sketchgrasp_service_runtime::{now_ns, unix_now_ns, Flow, Input, Runtime, Wake};
 
@@ -224,11 +230,63 @@ impl Port {
             Port::Command(i) => each!(i, |h, p| Ok(vec![schemas::encode_command(
                 &convert::command_from_ipc(h, p)
             )])),
-            Port::Outcome(i) => each!(i, |h, p| Ok(vec![schemas::encode_outcome(
-                &convert::outcome_from_ipc(h, p)
-            )])),
+            Port::Outcome(i) => each!(i, |h, p| Ok(vec![
+                schemas::encode_outcome(&convert::outcome_from_ipc(h, p)),
+                stats::encode_latency(&latency_of(h)),
+            ])),
         }
         Ok(())
+    }
+}
+
+/// One frame's latency message, from the stamps its outcome header carries.
+pub fn latency_of(h: &ipc::Header) -> stats::Latency {
+    let mut out = stats::Latency {
+        seq: h.seq,
+        query_id: h.query_id,
+        end_to_end_ms: sketchgrasp_profile::latency::end_to_end_ns(h).map(|ns| ns as f64 / 1e6),
+        ..Default::default()
+    };
+    for stage in ipc::Stage::ALL {
+        let s = h.stamp(stage);
+        if s.received_ns == 0 || s.published_ns < s.received_ns {
+            continue;
+        }
+        let ms = |a: u64, b: u64| b.saturating_sub(a) as f64 / 1e6;
+        out.stages.insert(
+            stage.name().to_string(),
+            stats::StageLatency {
+                received_ns: s.received_ns,
+                computed_ns: s.computed_ns,
+                published_ns: s.published_ns,
+                duration_ms: ms(s.received_ns, s.published_ns),
+                compute_ms: ms(s.received_ns, s.computed_ns),
+            },
+        );
+    }
+    for (hop, ns) in sketchgrasp_profile::latency::hop_gaps(h) {
+        out.hops_ms.insert(hop.to_string(), ns as f64 / 1e6);
+    }
+    out
+}
+
+/// Every process of the run now, for `/sketchgrasp/processes`.
+fn processes_of(
+    sampler: &mut sketchgrasp_profile::procs::Sampler,
+    prefix: &str,
+) -> stats::Processes {
+    let samples = sampler.sample(prefix);
+    stats::Processes {
+        monotonic_ns: samples.first().map_or_else(now_ns, |s| s.t_ns),
+        processes: samples
+            .into_iter()
+            .map(|s| stats::ProcessStat {
+                name: s.name,
+                pid: s.pid,
+                cpu_percent: s.cpu_percent,
+                rss_mib: s.rss_bytes as f64 / (1 << 20) as f64,
+            })
+            .collect(),
     }
 }
 
@@ -314,10 +372,33 @@ pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
         }
         Ok(())
     };
+    let with_stats = services.contains(&names::GRASP_OUTCOME);
+    let mut sampler = sketchgrasp_profile::procs::Sampler::default();
+    // Named at the first outcome too: then every stage is alive, and a run shorter than a tick
+    // still gets its processes.
+    let mut named = false;
     let exit = rt.run(&attachments, Some(flush_every), |wake| {
         let result = match wake {
-            Wake::Input(i) => record(&ports[i], &mut writer),
-            Wake::Tick => writer.flush().map_err(Into::into),
+            Wake::Input(i) => record(&ports[i], &mut writer).and_then(|()| {
+                if !with_stats || named || !matches!(ports[i], Port::Outcome(_)) {
+                    return Ok(());
+                }
+                named = true;
+                let p = processes_of(&mut sampler, &args.prefix);
+                let now = clock.now();
+                Ok(writer.write(&stats::encode_processes(&p), now, now)?)
+            }),
+            Wake::Tick => {
+                let mut r = Ok(());
+                if with_stats {
+                    let p = processes_of(&mut sampler, &args.prefix);
+                    if !p.processes.is_empty() {
+                        let now = clock.now();
+                        r = writer.write(&stats::encode_processes(&p), now, now);
+                    }
+                }
+                r.and_then(|()| writer.flush()).map_err(Into::into)
+            }
             Wake::PeerDied(_) | Wake::Deadline(_) | Wake::PeerReady => Ok(()),
         };
         match result {
@@ -337,6 +418,14 @@ pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
     // after the last outcome): record them too.
     for port in &ports {
         record(port, &mut writer)?;
+    }
+    // A run shorter than a tick still names its processes once.
+    if with_stats {
+        let p = processes_of(&mut sampler, &args.prefix);
+        if !p.processes.is_empty() {
+            let now = clock.now();
+            writer.write(&stats::encode_processes(&p), now, now)?;
+        }
     }
     let now = clock.now();
     writer.write(
