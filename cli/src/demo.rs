@@ -639,7 +639,7 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
     };
     let outcome = graph.shutdown();
     let replayed = feeder.map(Feeder::finish);
-    let collected = crate::trace::TraceArgs::stop(collector);
+    let collected = crate::trace::TraceArgs::stop(collector, &prefix);
     drop(outcomes);
     drop(rt);
     sketchgrasp_service_runtime::remove_run_leftovers(&prefix)?;

@@ -55,10 +55,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let graph = Launcher::start_with(plan, options)
         .with_context(|| format!("starting {}", args.file.display()))?;
     eprintln!("[launch] iceoryx2 prefix {}", graph.prefix());
+    let graph_prefix = &graph.prefix().to_string();
     shutdown_on_termination_signals(graph.shutdown_handle())
         .context("installing the SIGINT/SIGTERM handler")?;
     let outcome = graph.wait();
-    let collected = crate::trace::TraceArgs::stop(collector)?;
+    let collected = crate::trace::TraceArgs::stop(collector, graph_prefix)?;
     args.trace
         .write(collected, &[], &args.file.display().to_string())?;
     for node in &outcome.nodes {

@@ -290,7 +290,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     std::fs::write(&file, text)?;
     let collector = args.trace.start(&prefix, true)?;
     let result = run_graph(&file, &token, &prefix);
-    let collected = crate::trace::TraceArgs::stop(collector)?;
+    let collected = crate::trace::TraceArgs::stop(collector, &prefix)?;
     args.trace.write(collected, &[], "station")?;
     let _ = std::fs::remove_dir_all(&dir);
     sketchgrasp_service_runtime::remove_run_leftovers(&prefix)?;

@@ -41,10 +41,15 @@ impl TraceArgs {
     }
 
     /// Stops `collector`: call before the run's shared memory is removed (its node is the run's).
-    pub fn stop(collector: Option<Collector>) -> anyhow::Result<Option<Collected>> {
-        collector
-            .map(|c| c.finish().map_err(|e| anyhow::anyhow!(e)))
-            .transpose()
+    /// When it was the run's last node, it removes what outlives the run, which the launcher
+    /// could not while the collector was still there.
+    pub fn stop(collector: Option<Collector>, prefix: &str) -> anyhow::Result<Option<Collected>> {
+        let Some(c) = collector else {
+            return Ok(None);
+        };
+        let got = c.finish().map_err(|e| anyhow::anyhow!(e))?;
+        sketchgrasp_service_runtime::remove_run_leftovers_if_unused(prefix)?;
+        Ok(Some(got))
     }
 
     /// Writes what was asked for from what was collected plus `headers` (outcome headers the
