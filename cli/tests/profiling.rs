@@ -3,7 +3,8 @@
 //! independent parser (Python's json, `scripts/trace_check.py`) accepts — at least five named
 //! processes with their real pids, every frame slice inside its frame's camera → executor span,
 //! every flow started and ended, per-track time order, CPU% and RSS counters — and
-//! `top --once --json` attached to a running graph sees every stage at a rate above zero.
+//! `top --once --json` attached to a running graph sees every stage at a rate above zero, and
+//! `launch --trace` writes a trace the checker accepts at SIGINT, leaving no shared memory.
 
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -147,14 +148,16 @@ fn demo_trace_and_recording_trace_pass_the_independent_checker() {
     );
 }
 
-/// `sketchgrasp demo` in the background; its prefix from the `[demo] iceoryx2 prefix` line.
-fn background_demo(args: &[String]) -> (Child, String) {
+/// `sketchgrasp launch GRAPH --trace TRACE` in the background; its prefix from the
+/// `[launch] iceoryx2 prefix` line.
+fn background_launch(graph: &Path, trace: &Path) -> (Child, String) {
     let mut child = Command::new(EXE)
-        .args(args)
+        .args(["launch", &graph.display().to_string(), "--quiet", "--trace"])
+        .arg(trace)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
-        .expect("spawn the demo");
+        .expect("spawn the launcher");
     let (tx, rx) = mpsc::channel();
     let stderr = child.stderr.take().unwrap();
     std::thread::spawn(move || {
@@ -169,27 +172,50 @@ fn background_demo(args: &[String]) -> (Child, String) {
     let deadline = Instant::now() + Duration::from_secs(60);
     while Instant::now() < deadline {
         if let Ok(line) = rx.recv_timeout(Duration::from_secs(1)) {
-            if let Some(p) = line.strip_prefix("[demo] iceoryx2 prefix ") {
+            if let Some(p) = line.strip_prefix("[launch] iceoryx2 prefix ") {
                 return (child, p.trim().to_string());
             }
         }
     }
     let _ = child.kill();
     let _ = child.wait();
-    panic!("the demo never printed its prefix");
+    panic!("the launcher never printed its prefix");
 }
 
+/// `launch --trace` on the demo's graph, watched by `top --once --json` while it runs; at
+/// SIGINT the launcher writes a trace the checker accepts and the run leaves nothing behind.
 #[test]
-fn top_once_json_sees_every_stage_of_a_running_graph() {
-    // Many short queries: the sketch stages run once per query, so they too run every few frames.
-    // 3000 frames over 1000 sketches: a new query every 3 frames (the run is stopped long before).
+fn top_once_json_sees_every_stage_of_a_launched_graph_and_launch_traces_it() {
+    let dir = tempfile::tempdir().unwrap();
+    // 3000 frames over 1000 sketches: a new query every 3 frames (the run is stopped long
+    // before), so the sketch stages, which run once per query, run every few frames too.
     let mut args = demo_args("3000");
     let cats = ["banana", "cup", "knife", "apple", "mouse"]
         .repeat(200)
         .join(",");
-    args.extend(["--categories".into(), cats]);
-    let (mut demo, prefix) = background_demo(&args);
-    let (done, dog) = watchdog(demo.id());
+    args.extend(["--categories".into(), cats, "--print-graph".into()]);
+    let out = Command::new(EXE).args(&args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bin_dir = Path::new(EXE).parent().unwrap().display().to_string();
+    let graph: String = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| match l.starts_with("search_path") {
+            true => format!("search_path = [{bin_dir:?}]\n"),
+            false => format!("{l}\n"),
+        })
+        .collect();
+    let (graph_file, trace) = (
+        dir.path().join("graph.toml"),
+        dir.path().join("launch.json"),
+    );
+    std::fs::write(&graph_file, graph).unwrap();
+    let (mut launch, prefix) = background_launch(&graph_file, &trace);
+    let (done, dog) = watchdog(launch.id());
     let deadline = Instant::now() + Duration::from_secs(120);
     let snapshot = loop {
         let out = Command::new(EXE)
@@ -250,16 +276,18 @@ fn top_once_json_sees_every_stage_of_a_running_graph() {
         "lock-step drops nothing: {snapshot:#}"
     );
 
-    // SIGINT ends the demo cleanly, top having left nothing of its own behind.
+    // SIGINT stops the graph; the trace is written, and neither top nor the tracer left anything.
     let _ = Command::new("kill")
-        .args(["-INT", &demo.id().to_string()])
+        .args(["-INT", &launch.id().to_string()])
         .status();
-    let status = demo.wait().unwrap();
+    let status = launch.wait().unwrap();
     drop(done);
     assert!(
         !dog.join().unwrap(),
-        "watchdog: the demo did not stop on SIGINT"
+        "watchdog: the launcher did not stop on SIGINT"
     );
-    let _ = status; // an interrupted demo may report the frames it did not run
+    assert!(status.success(), "launch: {status}");
+    let checked = trace_check(&trace);
+    assert!(checked.contains("sketch-encoder"), "{checked}");
     assert_eq!(run_leftovers(&prefix), Vec::<PathBuf>::new(), "{prefix}");
 }
