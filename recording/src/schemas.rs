@@ -253,7 +253,7 @@ impl SchemaKind {
                 }),
             ),
             SchemaKind::Latency => {
-                json_schema("sketchgrasp.Latency", crate::stats::latency_schema())
+                json_schema("sketchgrasp.FrameLatency", crate::stats::latency_schema())
             }
             SchemaKind::Processes => {
                 json_schema("sketchgrasp.Processes", crate::stats::processes_schema())

@@ -2,7 +2,8 @@
 //! Schemas so Foxglove plots them (`/sketchgrasp/latency.stages.image_encoder.duration_ms`,
 //! `/sketchgrasp/processes.processes[:]{name=="camera"}.cpu_percent`). The recorder writes
 //! one latency message per outcome it records (from the stamps the outcome's header carries)
-//! and one processes message a second (from `/proc`).
+//! and one processes message a second (from `/proc`). The schema is `sketchgrasp.FrameLatency`,
+//! one frame's stamps, not the station's live `sketchgrasp.Latency` (p50/p99 over recent frames).
 
 use std::collections::BTreeMap;
 
@@ -124,7 +125,7 @@ pub fn encode_processes(p: &Processes) -> Encoded {
 pub fn decode_latency(data: &[u8]) -> Result<Latency, DecodeError> {
     serde_json::from_slice(data).map_err(|source| DecodeError::Json {
         topic: TOPIC_LATENCY.into(),
-        schema: "sketchgrasp.Latency",
+        schema: "sketchgrasp.FrameLatency",
         source,
     })
 }
