@@ -34,7 +34,11 @@ KNOWN = {
     "/grasp/command": ("sketchgrasp.GraspCommand", "jsonschema", "json"),
     "/grasp/outcome": ("sketchgrasp.GraspOutcome", "jsonschema", "json"),
     "/log": ("foxglove.Log", "protobuf", "protobuf"),
+    # Derived by the recorder (recording/src/stats.rs): no message header of their own.
+    "/sketchgrasp/latency": ("sketchgrasp.FrameLatency", "jsonschema", "json"),
+    "/sketchgrasp/processes": ("sketchgrasp.Processes", "jsonschema", "json"),
 }
+HEADERLESS = {"/camera/frame/header", "/sketchgrasp/latency", "/sketchgrasp/processes"}
 
 LINE_LOOP = 2  # foxglove.PointsAnnotation.Type.LINE_LOOP
 
@@ -130,7 +134,7 @@ def main():
                 except ValueError as err:
                     errors.append(f"{topic}: message {counts[topic]} is not JSON: {err}")
                     continue
-                if "header" not in doc and topic != "/camera/frame/header":
+                if "header" not in doc and topic not in HEADERLESS:
                     errors.append(f"{topic}: message without a header")
                 continue
             if schema.id not in classes:
