@@ -119,6 +119,18 @@ fn demo_trace_and_recording_trace_pass_the_independent_checker() {
     let checked = trace_check(&json);
     assert!(checked.contains("10 frames"), "{checked}");
 
+    // The official Python mcap reader accepts the latency and process topics and their schemas.
+    let py = python();
+    if py != Path::new("python3") {
+        let out = Command::new(&py)
+            .arg(scripts().join("mcap_check.py"))
+            .arg(&rec)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "mcap_check: {text}");
+        assert!(text.contains("\"/sketchgrasp/latency\": 10"), "{text}");
+    }
     // The same from the recording: its outcomes carry the stamps, its processes topic the pids.
     let info = run(&["info", &rec.display().to_string()]);
     assert!(
