@@ -168,7 +168,7 @@ impl Fox {
             .log(&schemas::encode_outcome(&convert::outcome_from_ipc(h, o)).data);
     }
 
-    pub fn log_latency(&self, outcomes: u64, stages: &[(&'static str, f64, f64)]) {
+    pub fn log_latency(&self, outcomes: u64, stages: &[(String, f64, f64)]) {
         let stages: serde_json::Map<String, serde_json::Value> = stages
             .iter()
             .map(|(n, p50, p99)| (n.to_string(), serde_json::json!({"p50": p50, "p99": p99})))

@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 use std::sync::{Arc, OnceLock};
 
 use serde_json::{json, Value};
-use sketchgrasp_ipc_types::{outcome_status, GraspRect, Header, Stage};
+use sketchgrasp_ipc_types::{outcome_status, GraspRect, Header};
 
 /// Outcomes the latency strip summarises.
 pub const LATENCY_WINDOW: usize = 50;
@@ -212,27 +212,13 @@ impl State {
         self.version += 1;
     }
 
-    /// Per stage (and end to end) p50 and p99 of the last outcomes, milliseconds.
-    pub fn latency_ms(&self) -> Vec<(&'static str, f64, f64)> {
-        let mut names: Vec<&'static str> = Stage::ALL.iter().map(|s| s.name()).collect();
-        names.push("end_to_end");
-        let mut out = Vec::new();
-        for (i, name) in names.iter().enumerate() {
-            let mut v: Vec<u64> = self
-                .latency
-                .iter()
-                .filter_map(|h| stage_ns(h, Stage::ALL.get(i).copied()))
-                .collect();
-            if v.is_empty() {
-                continue;
-            }
-            v.sort_unstable();
-            let q = |p: f64| {
-                v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1] as f64 / 1e6
-            };
-            out.push((*name, q(0.5), q(0.99)));
-        }
-        out
+    /// Per stage (and end to end) p50 and p99 of the last outcomes, milliseconds: the demo's
+    /// table (`sketchgrasp_profile::latency`) over the window.
+    pub fn latency_ms(&self) -> Vec<(String, f64, f64)> {
+        sketchgrasp_profile::latency::latency_table(self.latency.iter())
+            .into_iter()
+            .map(|(name, q)| (name, q[0], q[2]))
+            .collect()
     }
 
     /// The `GET /api/state` document.
@@ -290,24 +276,10 @@ impl State {
 
 /// A stage's received → published time, or end to end (camera published → executor published)
 /// for `None`.
-fn stage_ns(h: &Header, stage: Option<Stage>) -> Option<u64> {
-    match stage {
-        Some(s) => {
-            let t = h.stamp(s);
-            (t.received_ns > 0 && t.published_ns >= t.received_ns)
-                .then(|| t.published_ns - t.received_ns)
-        }
-        None => {
-            let a = h.stamp(Stage::Camera).published_ns;
-            let b = h.stamp(Stage::GraspExecutor).published_ns;
-            (a > 0 && b >= a).then(|| b - a)
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sketchgrasp_ipc_types::Stage;
 
     fn frame(seq: u64) -> Frame {
         Frame {
@@ -400,14 +372,18 @@ mod tests {
         }
         let l = s.latency_ms();
         let e2e = l.iter().find(|x| x.0 == "end_to_end").unwrap();
-        // The window holds outcomes 51..=100 ms.
-        assert_eq!((e2e.1, e2e.2), (75.0, 100.0));
+        // The window holds outcomes 51..=100 ms (HDR histogram: 3 significant digits).
+        assert!(
+            (e2e.1 - 75.0).abs() < 0.1 && (e2e.2 - 100.0).abs() < 0.1,
+            "{e2e:?}"
+        );
         assert!(
             l.iter().all(|x| x.0 != "camera"),
             "stages without stamps are left out"
         );
         let doc = s.to_json();
         assert_eq!(doc["outcome"]["status"], "hit");
-        assert_eq!(doc["latency_ms"]["end_to_end"]["p50"], 75.0);
+        let p50 = doc["latency_ms"]["end_to_end"]["p50"].as_f64().unwrap();
+        assert!((p50 - 75.0).abs() < 0.1, "{p50}");
     }
 }
