@@ -10,7 +10,9 @@
 //! `--pretrain-trunk N` the trunk alone on object crops (synthetic data);
 //! `--init-from DIR` instead starts from trained weights (fine-tuning, e.g. at stride 8).
 //! `--human-sketches SHARE`, `--augment-sketches` and `--pretrain-others` train with real human
-//! sketches (`sketchgrasp_world::human`) beside or instead of generated ones.
+//! sketches (`sketchgrasp_world::human`) beside or instead of generated ones; `--distill-sketch N`
+//! (with `--init-from`) then teaches the loaded sketch encoder to put human sketches where its
+//! generated ones of the same category are, changing nothing else (`crate::distill`).
 //! Two optional levers, measured in `models/default/MODEL_CARD.md`: `--other-negatives` (the other
 //! objects' grasps as background ROIs) and `--aux-seg W` (a training-only per-cell category head).
 //! `--out` receives `model.toml` + `model.safetensors` (the
@@ -378,10 +380,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eprintln!("initialised from {}", dir.display());
     }
     // The teacher is the encoder as loaded, before the sketch pretraining moves it.
-    let teacher = if fresh && args.distill_sketch > 0 {
-        Some(crate::distill::Teacher::capture(&net, &*source, cfg.seed)?)
-    } else {
-        None
+    let teacher = match (&args.init_from, fresh && args.distill_sketch > 0) {
+        (Some(dir), true) => Some(
+            crate::distill::Teacher::capture(&net, &*source, cfg.seed)?
+                .with_frozen(trainer::load_model(dir).context("--distill-sketch's teacher")?),
+        ),
+        _ => None,
     };
     if fresh && cfg.sketch_pretrain_steps > 0 {
         let per_class = cfg.sketch_bn_batch.div_ceil(8).max(4);

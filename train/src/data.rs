@@ -81,12 +81,14 @@ pub trait DataSource {
         Ok(None)
     }
 
-    /// `per_class` generated train sketches of each of the eight categories (classes 0-7), or
-    /// `None` when the source has no sketch generator.
+    /// `per_class` generated train sketches of each of the eight categories (classes 0-7), as
+    /// generated or (`augment`, when the source augments its sketches) as training draws them,
+    /// or `None` when the source has no sketch generator.
     fn generated_sketches(
         &self,
         _rng: &mut rand_chacha::ChaCha8Rng,
         _per_class: usize,
+        _augment: bool,
     ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
         Ok(None)
     }

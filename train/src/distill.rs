@@ -56,6 +56,10 @@ pub struct DistillReport {
 /// Teacher targets: the per-class mean Fs and a pool of generated sketches with their own Fs,
 /// captured from the encoder as loaded ([`Teacher::capture`]) before anything trains it.
 pub struct Teacher {
+    /// A frozen copy of the loaded network ([`Teacher::with_frozen`]): each step's generated
+    /// sketches are then fresh (augmented when the source augments) with targets from it;
+    /// without one they come from `pool`.
+    frozen: Option<Network>,
     centroids: Tensor,
     pool: Vec<(SketchGraph, Tensor)>,
     held_out: Vec<(SketchGraph, Tensor)>,
@@ -80,16 +84,24 @@ impl Teacher {
             &mut ChaCha8Rng::seed_from_u64(seed ^ 0x7EAC_4E12),
         )
     }
+
+    /// Targets for fresh generated sketches from `frozen`, the loaded network kept apart.
+    pub fn with_frozen(self, frozen: Network) -> Self {
+        Self {
+            frozen: Some(frozen),
+            ..self
+        }
+    }
 }
 
 fn teacher(net: &Network, source: &dyn DataSource, rng: &mut ChaCha8Rng) -> Result<Teacher> {
     let missing =
         || TrainError::Data("--distill-sketch needs a source with generated sketches".into());
     let pool = source
-        .generated_sketches(rng, POOL_PER_CLASS)?
+        .generated_sketches(rng, POOL_PER_CLASS, false)?
         .ok_or_else(missing)?;
     let held = source
-        .generated_sketches(rng, HELD_OUT_PER_CLASS)?
+        .generated_sketches(rng, HELD_OUT_PER_CLASS, false)?
         .ok_or_else(missing)?;
     let fs = encode(net, &pool.iter().map(|(g, _)| g).collect::<Vec<_>>())?;
     let held_fs = encode(net, &held.iter().map(|(g, _)| g).collect::<Vec<_>>())?;
@@ -121,6 +133,7 @@ fn teacher(net: &Network, source: &dyn DataSource, rng: &mut ChaCha8Rng) -> Resu
             .collect()
     };
     Ok(Teacher {
+        frozen: None,
         centroids,
         pool: rows(pool, &fs)?,
         held_out: rows(held, &held_fs)?,
@@ -220,10 +233,29 @@ pub fn distill_sketch(
             .iter()
             .map(|(_, k)| teacher.centroids.get(*k as usize))
             .collect::<candle_core::Result<_>>()?;
-        for _ in 0..per_class * CLASSES {
-            let (g, t) = &teacher.pool[rng.random_range(0..teacher.pool.len())];
+        let fresh = match &teacher.frozen {
+            Some(frozen) => {
+                let list = source
+                    .generated_sketches(&mut rng, per_class, true)?
+                    .unwrap_or_default();
+                let fs = encode(frozen, &list.iter().map(|(g, _)| g).collect::<Vec<_>>())?;
+                list.into_iter()
+                    .enumerate()
+                    .map(|(i, (g, _))| Ok((g, fs.get(i)?)))
+                    .collect::<Result<Vec<_>>>()?
+            }
+            None => Vec::new(),
+        };
+        for (g, t) in &fresh {
             graphs.push(g);
             targets.push(t.clone());
+        }
+        if teacher.frozen.is_none() {
+            for _ in 0..per_class * CLASSES {
+                let (g, t) = &teacher.pool[rng.random_range(0..teacher.pool.len())];
+                graphs.push(g);
+                targets.push(t.clone());
+            }
         }
         let fs = net.sketch(&graphs, false)?;
         // Per sketch: the human ones' error to their centroid, the generated ones' to their own

@@ -271,17 +271,25 @@ impl DataSource for WorldSource {
         Ok(Some(out))
     }
 
-    /// Generated train-split sketches at random indices, as generated (never augmented).
+    /// Generated train-split sketches at random indices, augmented when asked and
+    /// [`SketchMix::augment`] is on.
     fn generated_sketches(
         &self,
         rng: &mut ChaCha8Rng,
         per_class: usize,
+        augment: bool,
     ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
         let mut out = Vec::with_capacity(per_class * Category::ALL.len());
         for c in Category::ALL {
             for _ in 0..per_class {
                 let idx = rng.random_range(0..1u64 << 40);
-                let g = sketch_graph(c, SketchSplit::Train, idx, &self.preprocess)?;
+                let strokes = generate_sketch(c, SketchSplit::Train, idx);
+                let what = format!("{} train #{idx}", c.name());
+                let g = if augment {
+                    self.finish(strokes, rng, &what)?
+                } else {
+                    strokes_graph(strokes, &self.preprocess, &what)?
+                };
                 out.push((g, c.index() as u32));
             }
         }

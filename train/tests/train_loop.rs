@@ -645,7 +645,12 @@ impl DataSource for AngledLines {
     fn human_sketches(&self, rng: &mut rand_chacha::ChaCha8Rng, per_class: usize) -> Labelled {
         Ok(Some(Self::batch(rng, per_class, true)))
     }
-    fn generated_sketches(&self, rng: &mut rand_chacha::ChaCha8Rng, per_class: usize) -> Labelled {
+    fn generated_sketches(
+        &self,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        per_class: usize,
+        _augment: bool,
+    ) -> Labelled {
         Ok(Some(Self::batch(rng, per_class, false)))
     }
     fn validation_sketches(&self) -> Labelled {
@@ -663,7 +668,11 @@ fn distillation_puts_human_sketches_by_their_category_and_touches_only_the_sketc
         lr: 0.1,
         ..tiny_train(0)
     };
-    let teacher = Teacher::capture(&net, &AngledLines, 1).unwrap();
+    // The frozen copy is the same seeded network: the CLI's teacher, loaded apart.
+    let frozen = Network::new(&tiny_config(), 4).unwrap();
+    let teacher = Teacher::capture(&net, &AngledLines, 1)
+        .unwrap()
+        .with_frozen(frozen);
     let mut reports = Vec::new();
     let settings = DistillSettings {
         steps: 200,
