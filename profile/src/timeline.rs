@@ -358,3 +358,111 @@ impl Timeline {
         f.get(i).copied()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sketchgrasp_ipc_types::StageStamp;
+
+    /// A frame whose stages each take 10 ns after a 1 ns hop, from `t0`.
+    fn frame(seq: u64, t0: u64) -> Header {
+        let mut h = Header {
+            seq,
+            query_id: 1,
+            ..Header::default()
+        };
+        let mut t = t0;
+        for stage in [
+            Stage::Camera,
+            Stage::ImageEncoder,
+            Stage::GraspDetector,
+            Stage::GraspExecutor,
+        ] {
+            *h.stamp_mut(stage) = StageStamp {
+                received_ns: t,
+                computed_ns: t + 9,
+                published_ns: t + 10,
+            };
+            t += 11;
+        }
+        h
+    }
+
+    #[test]
+    fn frames_become_slices_flows_and_counters_on_their_processes() {
+        let procs: Vec<GraphProcess> = [
+            "camera",
+            "image-encoder",
+            "grasp-detector",
+            "grasp-executor",
+        ]
+        .iter()
+        .zip(1..)
+        .map(|(n, pid)| GraphProcess {
+            name: n.to_string(),
+            pid,
+        })
+        .collect();
+        // Frame 1 never completed: one dropped. Frame 0 arrives twice (a repeated outcome).
+        let headers = [frame(0, 100), frame(0, 100), frame(2, 1_000)];
+        let t = Timeline::build(&headers, &procs, &[]);
+        assert_eq!(t.frames.len(), 2);
+        assert_eq!((t.frames[0].start_ns, t.frames[0].end_ns), (100, 143));
+        // Four stages and three hops per frame, each inside its frame's span.
+        assert_eq!(t.slices.len(), 14);
+        for s in &t.slices {
+            let f = t.frames.iter().find(|f| Some(f.seq) == s.frame).unwrap();
+            assert!(s.start_ns >= f.start_ns && s.end_ns <= f.end_ns, "{s:?}");
+        }
+        let executor = t
+            .tracks
+            .iter()
+            .position(|k| k.name == "grasp-executor")
+            .unwrap();
+        assert!(t
+            .slices
+            .iter()
+            .any(|s| s.name == "grasp_executor" && s.track == executor));
+        // One flow per frame, camera to executor through every hop.
+        assert_eq!(t.flows.len(), 2);
+        assert_eq!(t.flows[0].slices.len(), 7);
+        let last = t
+            .counters
+            .iter()
+            .rfind(|c| c.name == "frames dropped")
+            .unwrap();
+        assert_eq!(last.value, 1.0);
+        assert_eq!(t.worst_frame().unwrap().end_to_end_ns, 33);
+    }
+
+    #[test]
+    fn chrome_events_name_every_process_and_bind_each_flow() {
+        let procs = vec![
+            GraphProcess {
+                name: "camera".into(),
+                pid: 7,
+            },
+            GraphProcess {
+                name: "grasp-executor".into(),
+                pid: 8,
+            },
+        ];
+        let t = Timeline::build(&[frame(0, 100)], &procs, &[]);
+        let doc = crate::chrome::trace_json(&t, "test");
+        assert_eq!(doc["otherData"]["clock"], "CLOCK_MONOTONIC");
+        let ev = doc["traceEvents"].as_array().unwrap();
+        let named = |pid: u64| {
+            ev.iter()
+                .any(|e| e["ph"] == "M" && e["name"] == "process_name" && e["pid"] == pid)
+        };
+        assert!(named(7) && named(8));
+        let phases: Vec<&str> = ev
+            .iter()
+            .filter_map(|e| e["ph"].as_str())
+            .filter(|p| ["s", "t", "f"].contains(p))
+            .collect();
+        // The camera, the grasp/detections hop into the executor, the executor: the stages between
+        // have no process in this list, so they are left out.
+        assert_eq!(phases, ["s", "t", "f"]);
+    }
+}
