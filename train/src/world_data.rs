@@ -212,6 +212,20 @@ impl WorldSource {
     }
 }
 
+/// `per_class` sketches of each of the eight categories, labelled with its class index.
+fn per_category(
+    per_class: usize,
+    mut sketch: impl FnMut(Category) -> Result<SketchGraph>,
+) -> Result<Vec<(SketchGraph, u32)>> {
+    let mut out = Vec::with_capacity(per_class * Category::ALL.len());
+    for c in Category::ALL {
+        for _ in 0..per_class {
+            out.push((sketch(c)?, c.index() as u32));
+        }
+    }
+    Ok(out)
+}
+
 impl DataSource for WorldSource {
     fn sample(&mut self, iteration: u64) -> Result<Sample> {
         // Scenes without any graspable object carry no signal: skip to the next seed.
@@ -237,12 +251,7 @@ impl DataSource for WorldSource {
         rng: &mut ChaCha8Rng,
         per_class: usize,
     ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
-        let mut out = Vec::with_capacity(per_class * Category::ALL.len());
-        for c in Category::ALL {
-            for _ in 0..per_class {
-                out.push((self.train_sketch(rng, c)?, c.index() as u32));
-            }
-        }
+        let mut out = per_category(per_class, |c| self.train_sketch(rng, c))?;
         if self.mix.pretrain_others {
             for (k, (word, list)) in pretrain_sketches().iter().enumerate() {
                 for _ in 0..per_class {
@@ -261,13 +270,10 @@ impl DataSource for WorldSource {
         rng: &mut ChaCha8Rng,
         per_class: usize,
     ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
-        let mut out = Vec::with_capacity(per_class * Category::ALL.len());
-        for c in Category::ALL {
-            for _ in 0..per_class {
-                let (strokes, what) = self.human_strokes(rng, c);
-                out.push((self.finish(strokes, rng, &what)?, c.index() as u32));
-            }
-        }
+        let out = per_category(per_class, |c| {
+            let (strokes, what) = self.human_strokes(rng, c);
+            self.finish(strokes, rng, &what)
+        })?;
         Ok(Some(out))
     }
 
@@ -279,20 +285,16 @@ impl DataSource for WorldSource {
         per_class: usize,
         augment: bool,
     ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
-        let mut out = Vec::with_capacity(per_class * Category::ALL.len());
-        for c in Category::ALL {
-            for _ in 0..per_class {
-                let idx = rng.random_range(0..1u64 << 40);
-                let strokes = generate_sketch(c, SketchSplit::Train, idx);
-                let what = format!("{} train #{idx}", c.name());
-                let g = if augment {
-                    self.finish(strokes, rng, &what)?
-                } else {
-                    strokes_graph(strokes, &self.preprocess, &what)?
-                };
-                out.push((g, c.index() as u32));
+        let out = per_category(per_class, |c| {
+            let idx = rng.random_range(0..1u64 << 40);
+            let strokes = generate_sketch(c, SketchSplit::Train, idx);
+            let what = format!("{} train #{idx}", c.name());
+            if augment {
+                self.finish(strokes, rng, &what)
+            } else {
+                strokes_graph(strokes, &self.preprocess, &what)
             }
-        }
+        })?;
         Ok(Some(out))
     }
 

@@ -56,6 +56,26 @@ fn snapshot(net: &Network) -> std::collections::BTreeMap<String, candle_core::Te
         .collect()
 }
 
+/// Every parameter outside the sketch encoder equals its value in `before`.
+fn assert_only_the_sketch_encoder_changed(
+    before: &std::collections::BTreeMap<String, candle_core::Tensor>,
+    net: &Network,
+    stage: &str,
+) {
+    let after = net.params.export();
+    for (name, t) in before.iter().filter(|(n, _)| !n.starts_with("sketch.")) {
+        let diff: f32 = (t - &after[name])
+            .unwrap()
+            .abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert_eq!(diff, 0.0, "{name} changed during {stage}");
+    }
+}
+
 fn toy() -> ToySource {
     ToySource {
         width: 96,
@@ -383,18 +403,7 @@ fn sketch_pretraining_separates_classes_and_touches_only_the_sketch_encoder() {
     .expect("labelled sketches");
     assert_eq!(accuracies.len(), 60);
     assert_eq!(last.1, 1.0, "final batch accuracy {accuracies:?}");
-    let after = net.params.export();
-    for (name, t) in before.iter().filter(|(n, _)| !n.starts_with("sketch.")) {
-        let diff: f32 = (t - &after[name])
-            .unwrap()
-            .abs()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
-        assert_eq!(diff, 0.0, "{name} changed during sketch pretraining");
-    }
+    assert_only_the_sketch_encoder_changed(&before, &net, "sketch pretraining");
     assert!(
         pretrain::pretrain_sketch(&net, &toy(), &cfg, 8, &mut |_, _, _| {})
             .unwrap()
@@ -700,16 +709,5 @@ fn distillation_puts_human_sketches_by_their_category_and_touches_only_the_sketc
         last.generated_drift.is_finite() && last.generated_drift < 0.5,
         "{last:?}"
     );
-    let after = net.params.export();
-    for (name, t) in before.iter().filter(|(n, _)| !n.starts_with("sketch.")) {
-        let diff: f32 = (t - &after[name])
-            .unwrap()
-            .abs()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
-        assert_eq!(diff, 0.0, "{name} changed during the distillation");
-    }
+    assert_only_the_sketch_encoder_changed(&before, &net, "the distillation");
 }
