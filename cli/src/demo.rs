@@ -26,7 +26,7 @@ use sketchgrasp_profile::latency;
 use sketchgrasp_recorder::replayer::{ReplayOptions, Replayer};
 use sketchgrasp_recording::reader::{Health, Recording};
 use sketchgrasp_recording::replay::{self, Item, Timed};
-use sketchgrasp_service_runtime::{Flow, Runtime, Wake};
+use sketchgrasp_service_runtime::{Flow, ModelArgs, Runtime, Wake};
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct Args {
@@ -46,16 +46,10 @@ pub struct Args {
         default_value = "banana,cup,knife,apple,mouse"
     )]
     pub categories: Vec<String>,
-    /// Model directory (trained weights); a relative path missing here is looked up in the parent
-    /// directories, so the demo also runs from inside the checkout.
-    #[arg(long, default_value = "models/default")]
-    pub model: PathBuf,
-    /// Random weights with this seed instead of the trained model (tests, benchmarks).
-    #[arg(long, value_name = "SEED")]
-    pub random_weights: Option<u64>,
-    /// Architecture for --random-weights.
-    #[arg(long)]
-    pub model_config: Option<PathBuf>,
+    /// The network: `--model DIR` (a relative path missing here is looked up in the parent
+    /// directories), or `--random-weights SEED [--model-config FILE]`.
+    #[command(flatten)]
+    pub weights: ModelArgs,
     /// Scene seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -103,20 +97,7 @@ impl Args {
         if self.replay.is_some() || (self.width.is_some() && self.height.is_some()) {
             return Ok(self);
         }
-        let config = match (&self.random_weights, &self.model_config) {
-            (_, Some(path)) => Some(path.clone()),
-            (None, None) => Some(self.model.join("model.toml")),
-            (Some(_), None) => None,
-        };
-        let (w, h) = match config {
-            Some(path) => {
-                let c = sketchgrasp_model::config::ModelConfig::load(&path).with_context(|| {
-                    format!("reading the model's input size from {}", path.display())
-                })?;
-                (c.input.width as u32, c.input.height as u32)
-            }
-            None => (640, 480),
-        };
+        let (w, h) = crate::model_dir::input_size(&self.weights)?;
         self.width.get_or_insert(w);
         self.height.get_or_insert(h);
         Ok(self)
@@ -159,21 +140,24 @@ pub enum Launch {
     MultiCall(PathBuf),
 }
 
+impl Launch {
+    /// The executable and the leading arguments that start service `name`.
+    pub fn command(&self, name: &str) -> (String, Vec<String>) {
+        let exe = match self {
+            Launch::Binaries => "sketchgrasp".to_string(),
+            Launch::MultiCall(exe) => exe.display().to_string(),
+        };
+        let argv = ["demo", "--service", name, "--"].map(String::from).to_vec();
+        (exe, argv)
+    }
+}
+
 /// One node of the demo graph: name, args, inputs, outputs, ready line, extra TOML.
 type NodeRow<'a> = (&'a str, Vec<String>, &'a str, &'a str, &'a str, &'a str);
 
 /// The demo graph as a launch file. `launch/demo.toml` is this at the defaults with binaries.
 pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String {
-    let model: Vec<String> = match args.random_weights {
-        Some(seed) => {
-            let mut v = vec!["--random-weights".into(), seed.to_string()];
-            if let Some(c) = &args.model_config {
-                v.extend(["--model-config".into(), c.display().to_string()]);
-            }
-            v
-        }
-        None => vec!["--model".into(), args.model.display().to_string()],
-    };
+    let model = crate::model_dir::service_flags(&args.weights);
     let w = args.width.unwrap_or(640).to_string();
     let h = args.height.unwrap_or(480).to_string();
     let frames = args.frame_count();
@@ -302,16 +286,7 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
             "external_inputs = [\"camera/frame\", \"sketch/query\"]  # published by the replay\n";
     }
     for (name, node_args, inputs, outputs, ready, extra) in nodes {
-        let (exe, mut argv) = match launch {
-            Launch::Binaries => (
-                "sketchgrasp".to_string(),
-                s(&["demo", "--service", name, "--"]),
-            ),
-            Launch::MultiCall(exe) => (
-                exe.display().to_string(),
-                s(&["demo", "--service", name, "--"]),
-            ),
-        };
+        let (exe, mut argv) = launch.command(name);
         argv.extend(s(&["--prefix", "{prefix}", "--name", "{node}"]));
         argv.extend(node_args);
         // A restarted recorder would start its file over.
@@ -339,17 +314,6 @@ pub struct FrameResult {
     pub hit: bool,
     pub status: u32,
     pub header: Header,
-}
-
-fn status_name(s: u32) -> &'static str {
-    match s {
-        outcome_status::HIT => "hit",
-        outcome_status::MISS => "miss",
-        outcome_status::NO_GRASP => "no grasp",
-        outcome_status::REJECTED => "rejected",
-        outcome_status::UNJUDGED => "unjudged",
-        _ => "?",
-    }
 }
 
 /// A recording loaded for `--replay`: what to publish and which frames to expect back.
@@ -525,22 +489,13 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
             None
         }
     };
-    if args.random_weights.is_none() && !args.model.join("model.safetensors").exists() {
-        bail!(
-            "no trained weights at {} (model.safetensors missing); pass --model DIR or --random-weights SEED",
-            args.model.display()
-        );
-    }
+    crate::model_dir::require_weights(&args.weights)?;
     let exe = std::env::current_exe().context("locating this executable")?;
     let prefix = format!("sgdemo_{}_", std::process::id());
     let dir = std::env::temp_dir().join(format!("sketchgrasp-demo-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let mut args = args.clone();
-    args.model = std::fs::canonicalize(&args.model).unwrap_or(args.model.clone());
-    if let Some(c) = &args.model_config {
-        args.model_config =
-            Some(std::fs::canonicalize(c).with_context(|| format!("{}", c.display()))?);
-    }
+    crate::model_dir::make_absolute(&mut args.weights)?;
     if let Some(out) = &args.record {
         // The recorder runs in the graph's directory.
         args.record = Some(std::path::absolute(out).with_context(|| format!("{}", out.display()))?);
@@ -686,7 +641,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     if let Some(name) = &args.service {
         return run_service(name, &args.service_args);
     }
-    args.model = crate::model_dir::resolve(&args.model);
+    args.weights.model = crate::model_dir::resolve(&args.weights.model);
     let args = args.with_resolved_size()?;
     if args.print_graph {
         print!("{}", graph_toml(&args, None, &Launch::Binaries));
@@ -706,7 +661,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             r.seq,
             r.category,
             grasp,
-            status_name(r.status)
+            outcome_status::name(r.status)
         );
     }
     let table = latency_table(&results);
@@ -762,7 +717,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
                         "theta_deg": g.theta_deg, "score": g.score
                     })),
                     "hit": r.hit,
-                    "status": status_name(r.status),
+                    "status": outcome_status::name(r.status),
                 })
             })
             .collect();
@@ -773,31 +728,4 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[derive(clap::Parser)]
-    struct Wrap {
-        #[command(flatten)]
-        args: Args,
-    }
-
-    #[test]
-    fn launch_demo_toml_is_the_default_graph() {
-        let args = Wrap::try_parse_from(["demo", "--model", "../models/default"])
-            .unwrap()
-            .args
-            .with_resolved_size()
-            .unwrap();
-        let want = graph_toml(&args, None, &Launch::Binaries);
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/demo.toml");
-        let have = std::fs::read_to_string(path).unwrap();
-        assert_eq!(
-            have, want,
-            "regenerate with `sketchgrasp demo --print-graph --model ../models/default`"
-        );
-    }
 }

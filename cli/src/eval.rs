@@ -11,7 +11,7 @@ use sketchgrasp_world::eval::{parse_predictions, EvalSet, Query, QueryResult, Sk
 use sketchgrasp_world::metrics::{landed_category, matches_any};
 use sketchgrasp_world::metrics::{Metrics, KS};
 use sketchgrasp_world::Category;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum Baseline {
@@ -35,16 +35,18 @@ pub struct Args {
     /// Image set listed in ImageSets/Main/.
     #[arg(long, default_value = "test")]
     image_set: String,
-    /// Model directory (model.toml + model.safetensors). Repeat it for an ensemble: the models'
-    /// RPN and ROI outputs are averaged (they must share the input size, stride and anchors).
+    /// Model directory (model.toml + model.safetensors) [default, when no other predictor is
+    /// named: models/default/ here or in a parent directory]. Repeat it for an ensemble: the
+    /// models' RPN and ROI outputs are averaged (they must share the input size, stride and
+    /// anchors).
     #[arg(long, conflicts_with_all = ["predictions", "baseline"])]
     weights: Vec<PathBuf>,
     /// Run every model on the mirrored frame too and average the two views (test-time flip),
     /// whatever its `inference.mirror` says.
-    #[arg(long, requires = "weights", conflicts_with = "no_mirror")]
+    #[arg(long, conflicts_with_all = ["no_mirror", "predictions", "baseline"])]
     mirror: bool,
     /// Run every model on the frame alone, whatever its `inference.mirror` says.
-    #[arg(long, requires = "weights")]
+    #[arg(long, conflicts_with_all = ["predictions", "baseline"])]
     no_mirror: bool,
     /// Score predictions made elsewhere (JSON, see the module docs of sketchgrasp_world::eval).
     #[arg(long, conflicts_with = "baseline")]
@@ -58,7 +60,7 @@ pub struct Args {
     #[arg(long, default_value_t = 10)]
     top_k: usize,
     /// Also write the model's grasps per query, in the format `--predictions` reads.
-    #[arg(long, value_name = "FILE.json", requires = "weights")]
+    #[arg(long, value_name = "FILE.json", conflicts_with_all = ["predictions", "baseline"])]
     save_predictions: Option<PathBuf>,
 }
 
@@ -103,23 +105,26 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     } else if let Some(Baseline::SketchAgnostic) = a.baseline {
         let (m, r) = set.evaluate(set.sketch_agnostic(0))?;
         ("sketch-agnostic".to_string(), m, r)
-    } else if !a.weights.is_empty() {
+    } else {
+        // No other predictor named: the shipped model, as `demo` and `detect` use.
+        let weights = match a.weights.is_empty() {
+            true => vec![crate::model_dir::resolve(Path::new(
+                crate::model_dir::DEFAULT,
+            ))],
+            false => a.weights.clone(),
+        };
         let mirror = match (a.mirror, a.no_mirror) {
             (true, _) => Some(true),
             (_, true) => Some(false),
             _ => None,
         };
         let (name, metrics, results, predictions) =
-            evaluate_model(&set, &a.weights, mirror, a.top_k)?;
+            evaluate_model(&set, &weights, mirror, a.top_k)?;
         if let Some(out) = &a.save_predictions {
             std::fs::write(out, predictions_json(&predictions).to_string())
                 .with_context(|| format!("writing {}", out.display()))?;
         }
         (name, metrics, results)
-    } else {
-        bail!(
-            "choose a predictor: --weights DIR, --predictions FILE or --baseline sketch-agnostic"
-        );
     };
     print_by_categories(&set.top1_by_categories(&results));
     let per_category = per_category(&results, &set.evaluate(set.sketch_agnostic(0))?.1);
@@ -500,17 +505,32 @@ mod tests {
         }
     }
 
-    fn small_dataset(dir: &std::path::Path) -> PathBuf {
+    /// A synthetic dataset written under `dir/data`: `scenes` scenes of `w × h` from `seed`.
+    fn dataset(
+        dir: &std::path::Path,
+        (scenes, seed): (usize, u64),
+        (w, h): (u32, u32),
+        test_fraction: f32,
+        sketches: [usize; 3],
+    ) -> PathBuf {
         let data = dir.join("data");
         let cfg = DatasetConfig {
-            scenes: 6,
-            seed: 5,
-            scene: SceneConfig::with_size(160, 120),
-            test_fraction: 1.0,
-            sketches: [1, 1, 1],
+            scenes,
+            seed,
+            scene: SceneConfig::with_size(w, h),
+            test_fraction,
+            sketches,
         };
         write_dataset(&data, &cfg, |_| {}).unwrap();
         data
+    }
+
+    fn small_dataset(dir: &std::path::Path) -> PathBuf {
+        dataset(dir, (6, 5), (160, 120), 1.0, [1, 1, 1])
+    }
+
+    fn shipped_model() -> PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default")
     }
 
     #[test]
@@ -584,16 +604,8 @@ mod tests {
     #[test]
     fn saved_predictions_score_the_same_as_the_model() {
         let dir = tempfile::tempdir().unwrap();
-        let data = dir.path().join("data");
-        let cfg = DatasetConfig {
-            scenes: 4,
-            seed: 5,
-            scene: SceneConfig::with_size(320, 240),
-            test_fraction: 0.5,
-            sketches: [3, 2, 2],
-        };
-        write_dataset(&data, &cfg, |_| {}).unwrap();
-        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default");
+        let data = dataset(dir.path(), (4, 5), (320, 240), 0.5, [3, 2, 2]);
+        let model = shipped_model();
         let (saved, direct, rescored) = (
             dir.path().join("p.json"),
             dir.path().join("a.json"),
@@ -629,16 +641,8 @@ mod tests {
     #[test]
     fn a_model_twice_scores_as_the_model_and_the_shipped_config_runs_its_mirror() {
         let dir = tempfile::tempdir().unwrap();
-        let data = dir.path().join("data");
-        let cfg = DatasetConfig {
-            scenes: 2,
-            seed: 6,
-            scene: SceneConfig::with_size(320, 240),
-            test_fraction: 1.0,
-            sketches: [2, 2, 2],
-        };
-        write_dataset(&data, &cfg, |_| {}).unwrap();
-        let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default");
+        let data = dataset(dir.path(), (2, 6), (320, 240), 1.0, [2, 2, 2]);
+        let model = shipped_model();
         let outs = [0, 1, 2].map(|i| dir.path().join(format!("{i}.json")));
         let settings = [(1, false), (2, false), (1, true)];
         for (out, (copies, mirror)) in outs.iter().zip(settings) {

@@ -94,3 +94,57 @@ fn main() -> std::process::ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Parses `argv` into one subcommand's flags, as clap does inside the whole command line.
+    pub(crate) fn parse_args<A: clap::Args>(argv: &[&str]) -> Result<A, clap::Error> {
+        #[derive(Parser)]
+        struct Wrap<A: clap::Args> {
+            #[command(flatten)]
+            args: A,
+        }
+        Wrap::<A>::try_parse_from(argv).map(|w| w.args)
+    }
+
+    fn command(argv: &[&str]) -> Command {
+        Cli::try_parse_from(argv).unwrap().command
+    }
+
+    /// A shipped graph file, which must be what its command prints at the defaults.
+    fn assert_shipped(file: &str, want: String, how: &str) {
+        let path = format!("{}/../launch/{file}", env!("CARGO_MANIFEST_DIR"));
+        let have = std::fs::read_to_string(path).unwrap();
+        assert_eq!(have, want, "regenerate with `{how}`");
+    }
+
+    #[test]
+    fn launch_demo_toml_is_the_default_graph() {
+        let Command::Demo(args) = command(&["sketchgrasp", "demo", "--model", "../models/default"])
+        else {
+            unreachable!()
+        };
+        let args = args.with_resolved_size().unwrap();
+        assert_shipped(
+            "demo.toml",
+            demo::graph_toml(&args, None, &demo::Launch::Binaries),
+            "sketchgrasp demo --print-graph --model ../models/default",
+        );
+    }
+
+    #[test]
+    fn launch_station_toml_is_the_default_graph() {
+        let argv = ["sketchgrasp", "station", "--model", "../models/default"];
+        let Command::Station(args) = command(&argv) else {
+            unreachable!()
+        };
+        let size = args.size().unwrap();
+        assert_shipped(
+            "station.toml",
+            station::graph_toml(&args, size, None, None, &demo::Launch::Binaries),
+            "sketchgrasp station --print-graph --model ../models/default > launch/station.toml",
+        );
+    }
+}

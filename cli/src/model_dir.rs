@@ -3,6 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
+use anyhow::{bail, Context};
+use sketchgrasp_model::config::ModelConfig;
+use sketchgrasp_service_runtime::ModelArgs;
+
 /// Where the training side ships the default model, relative to the repository root.
 pub const DEFAULT: &str = "models/default";
 
@@ -27,6 +31,54 @@ pub fn resolve_from(dir: &Path, start: &Path) -> PathBuf {
         .map(|a| a.join(dir))
         .find(|candidate| candidate.join("model.toml").is_file())
         .unwrap_or_else(|| dir.to_path_buf())
+}
+
+/// The frame size a graph feeds this network: its trained `[input]` size, or 640×480 for random
+/// weights without an architecture file.
+pub fn input_size(m: &ModelArgs) -> anyhow::Result<(u32, u32)> {
+    let config = match (&m.random_weights, &m.model_config) {
+        (_, Some(path)) => path.clone(),
+        (None, None) => m.model.join("model.toml"),
+        (Some(_), None) => return Ok((640, 480)),
+    };
+    let c = ModelConfig::load(&config)
+        .with_context(|| format!("reading the model's input size from {}", config.display()))?;
+    Ok((c.input.width as u32, c.input.height as u32))
+}
+
+/// The flags that give every service of a graph this network.
+pub fn service_flags(m: &ModelArgs) -> Vec<String> {
+    match m.random_weights {
+        Some(seed) => {
+            let mut v = vec!["--random-weights".into(), seed.to_string()];
+            if let Some(c) = &m.model_config {
+                v.extend(["--model-config".into(), c.display().to_string()]);
+            }
+            v
+        }
+        None => vec!["--model".into(), m.model.display().to_string()],
+    }
+}
+
+/// Refuses a graph whose model directory has no trained weights (unless weights are random).
+pub fn require_weights(m: &ModelArgs) -> anyhow::Result<()> {
+    if m.random_weights.is_none() && !m.model.join("model.safetensors").exists() {
+        bail!(
+            "no trained weights at {} (model.safetensors missing); pass --model DIR or --random-weights SEED",
+            m.model.display()
+        );
+    }
+    Ok(())
+}
+
+/// Absolute paths, for processes that run in another directory.
+pub fn make_absolute(m: &mut ModelArgs) -> anyhow::Result<()> {
+    m.model = std::fs::canonicalize(&m.model).unwrap_or(m.model.clone());
+    if let Some(c) = &m.model_config {
+        m.model_config =
+            Some(std::fs::canonicalize(c).with_context(|| format!("{}", c.display()))?);
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -13,8 +13,10 @@ use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::Duration;
 
+use crate::demo::Launch;
 use anyhow::{bail, Context};
 use sketchgrasp_launch::{shutdown_on_termination_signals, Event, LaunchOptions, Launcher, Plan};
+use sketchgrasp_service_runtime::ModelArgs;
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Source {
@@ -33,16 +35,10 @@ pub struct Args {
     /// Port of the Foxglove WebSocket server (0: none).
     #[arg(long, default_value_t = 8765)]
     pub foxglove_port: u16,
-    /// Model directory (trained weights); a relative path missing here is looked up in the
-    /// parent directories.
-    #[arg(long, default_value = "models/default")]
-    pub model: PathBuf,
-    /// Random weights with this seed instead of the trained model (tests).
-    #[arg(long, value_name = "SEED")]
-    pub random_weights: Option<u64>,
-    /// Architecture for --random-weights.
-    #[arg(long)]
-    pub model_config: Option<PathBuf>,
+    /// The network: `--model DIR` (a relative path missing here is looked up in the parent
+    /// directories), or `--random-weights SEED [--model-config FILE]`.
+    #[command(flatten)]
+    pub weights: ModelArgs,
     /// Frame width [default: the model's trained input width; 640 with --random-weights].
     #[arg(long)]
     pub width: Option<u32>,
@@ -70,34 +66,13 @@ pub struct Args {
 
 impl Args {
     /// The frame size: given, or the model's trained input (640×480 for random weights).
-    fn size(&self) -> anyhow::Result<(u32, u32)> {
+    pub(crate) fn size(&self) -> anyhow::Result<(u32, u32)> {
         if let (Some(w), Some(h)) = (self.width, self.height) {
             return Ok((w, h));
         }
-        let config = match (&self.random_weights, &self.model_config) {
-            (_, Some(path)) => Some(path.clone()),
-            (None, None) => Some(self.model.join("model.toml")),
-            (Some(_), None) => None,
-        };
-        let (w, h) = match config {
-            Some(path) => {
-                let c = sketchgrasp_model::config::ModelConfig::load(&path).with_context(|| {
-                    format!("reading the model's input size from {}", path.display())
-                })?;
-                (c.input.width as u32, c.input.height as u32)
-            }
-            None => (640, 480),
-        };
+        let (w, h) = crate::model_dir::input_size(&self.weights)?;
         Ok((self.width.unwrap_or(w), self.height.unwrap_or(h)))
     }
-}
-
-/// How the graph's nodes are started.
-pub enum Launch {
-    /// `sketchgrasp-camera`, ... next to the launcher (the standalone graph file).
-    Binaries,
-    /// `EXE demo --service camera -- ...`.
-    MultiCall(PathBuf),
 }
 
 fn quote(v: &[String]) -> String {
@@ -116,16 +91,7 @@ pub fn graph_toml(
     launch: &Launch,
 ) -> String {
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<String>>();
-    let model: Vec<String> = match args.random_weights {
-        Some(seed) => {
-            let mut v = s(&["--random-weights", &seed.to_string()]);
-            if let Some(c) = &args.model_config {
-                v.extend(s(&["--model-config", &c.display().to_string()]));
-            }
-            v
-        }
-        None => s(&["--model", &args.model.display().to_string()]),
-    };
+    let model = crate::model_dir::service_flags(&args.weights);
     let (w, h) = (w.to_string(), h.to_string());
     let mut camera = s(&[
         "--width",
@@ -190,21 +156,16 @@ pub fn graph_toml(
     let mut out = String::from(
         "# The station graph: a free-running synthetic camera, the network, the simulated robot, and\n\
          # the station (the operator's page and the Foxglove live view), whose drawings are the queries.\n\
-         # `sketchgrasp launch launch/station.toml` runs it from the service binaries (the station\n\
-         # logs its URL with a fresh token); `sketchgrasp station` writes the same graph with its flags.\n\n\
+         # `sketchgrasp launch launch/station.toml` runs each service through the `sketchgrasp` binary\n\
+         # (the station logs its URL with a fresh token); `sketchgrasp station` writes the same graph\n\
+         # with its flags.\n\n\
          [graph]\nname = \"station\"\n",
     );
     out += &format!("prefix = \"{}\"\n", prefix.unwrap_or("auto"));
     out += "search_path = [\"../target/release\", \"../target/debug\"]\n";
     out += "sigint_grace_s = 5.0\nsigterm_grace_s = 3.0\nclean_stale_shm = true\n";
     for (name, node_args, inputs, outputs) in nodes {
-        let (exe, mut argv) = match launch {
-            Launch::Binaries => (format!("sketchgrasp-{name}"), vec![]),
-            Launch::MultiCall(exe) => (
-                exe.display().to_string(),
-                s(&["demo", "--service", name, "--"]),
-            ),
-        };
+        let (exe, mut argv) = launch.command(name);
         argv.extend(s(&["--prefix", "{prefix}", "--name", "{node}"]));
         argv.extend(node_args);
         // Without the page there is nothing to run for; every other node restarts.
@@ -240,43 +201,25 @@ fn private_dir() -> anyhow::Result<PathBuf> {
     Ok(dir)
 }
 
-/// 128 random bits from the kernel, as hex.
-fn random_token() -> anyhow::Result<String> {
-    use std::io::Read;
-    let mut bytes = [0u8; 16];
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut bytes))
-        .context("reading /dev/urandom for the token")?;
-    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
-}
-
 pub fn run(mut args: Args) -> anyhow::Result<()> {
-    args.model = crate::model_dir::resolve(&args.model);
+    args.weights.model = crate::model_dir::resolve(&args.weights.model);
     let size = args.size()?;
     if args.print_graph {
         print!("{}", graph_toml(&args, size, None, None, &Launch::Binaries));
         return Ok(());
     }
-    if args.random_weights.is_none() && !args.model.join("model.safetensors").exists() {
-        bail!(
-            "no trained weights at {} (model.safetensors missing); pass --model DIR or --random-weights SEED",
-            args.model.display()
-        );
-    }
+    crate::model_dir::require_weights(&args.weights)?;
     if args.source == Source::Folder && args.folder.is_none() {
         bail!("--source folder needs --folder DIR");
     }
-    args.model = std::fs::canonicalize(&args.model).unwrap_or(args.model.clone());
-    for p in [&mut args.model_config, &mut args.folder]
-        .into_iter()
-        .flatten()
-    {
+    crate::model_dir::make_absolute(&mut args.weights)?;
+    if let Some(p) = &mut args.folder {
         *p = std::fs::canonicalize(&*p).with_context(|| format!("{}", p.display()))?;
     }
     let exe = std::env::current_exe().context("locating this executable")?;
     let prefix = format!("sgstation_{}_", std::process::id());
     let dir = private_dir()?;
-    let token = random_token()?;
+    let token = sketchgrasp_station::random_token()?;
     let token_file = dir.join("token");
     std::fs::write(&token_file, &token)?;
     let text = graph_toml(
@@ -360,30 +303,4 @@ fn run_graph(file: &std::path::Path, token: &str, prefix: &str) -> anyhow::Resul
     }
     eprintln!("[station] stopped");
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use clap::Parser;
-
-    #[derive(clap::Parser)]
-    struct Wrap {
-        #[command(flatten)]
-        args: Args,
-    }
-
-    #[test]
-    fn launch_station_toml_is_the_default_graph() {
-        let args = Wrap::try_parse_from(["station", "--model", "../models/default"])
-            .unwrap()
-            .args;
-        let want = graph_toml(&args, args.size().unwrap(), None, None, &Launch::Binaries);
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/station.toml");
-        let have = std::fs::read_to_string(path).unwrap();
-        assert_eq!(
-            have, want,
-            "regenerate with `sketchgrasp station --print-graph --model ../models/default > launch/station.toml`"
-        );
-    }
 }

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use sketchgrasp_profile::png::{self, Window};
 use sketchgrasp_profile::procs::{GraphProcess, ProcSample};
-use sketchgrasp_profile::{Collected, Collector, Timeline};
+use sketchgrasp_profile::{Collected, Collector, Duty, Timeline};
 use sketchgrasp_recording::reader::Recording;
 use sketchgrasp_recording::{convert, schemas, stats};
 
@@ -22,11 +22,14 @@ pub struct TraceArgs {
     /// Also draw the p99 frame of the run (end to end) and its neighbours as a PNG timeline.
     #[arg(long, value_name = "FILE.png")]
     pub trace_png: Option<PathBuf>,
+    /// Sample `/proc` only in alternate windows (`bench pipeline --trace-duty`).
+    #[arg(skip)]
+    pub duty: Option<Duty>,
 }
 
 impl TraceArgs {
     pub fn wanted(&self) -> bool {
-        self.trace.is_some() || self.trace_png.is_some()
+        self.trace.is_some() || self.trace_png.is_some() || self.duty.is_some()
     }
 
     /// Starts collecting beside the run under `prefix` when a trace is wanted. `outcomes`: also
@@ -35,7 +38,7 @@ impl TraceArgs {
         if !self.wanted() {
             return Ok(None);
         }
-        Collector::start(prefix, outcomes)
+        Collector::start_with_duty(prefix, outcomes, self.duty)
             .map(Some)
             .map_err(|e| anyhow::anyhow!(e))
     }
@@ -60,7 +63,7 @@ impl TraceArgs {
         headers: &[sketchgrasp_ipc_types::Header],
         source: &str,
     ) -> anyhow::Result<()> {
-        let Some(mut got) = got else {
+        let Some(mut got) = got.filter(|_| self.trace.is_some() || self.trace_png.is_some()) else {
             return Ok(());
         };
         got.headers.extend_from_slice(headers);

@@ -109,6 +109,17 @@ fn sketchgrasp(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `sketchgrasp demo --replay FILE` with random weights.
+fn demo_replay(file: &Path) -> (bool, String, String) {
+    sketchgrasp(&[
+        "demo",
+        "--replay",
+        file.to_str().unwrap(),
+        "--random-weights",
+        "1",
+    ])
+}
+
 /// `sketchgrasp replay` into a prefix no pipeline listens on; the prefix is cleaned afterwards.
 fn replay(file: &Path, extra: &[&str], tag: &str) -> (bool, String, String) {
     let prefix = format!("sgcli_{tag}_{}_", std::process::id());
@@ -211,13 +222,7 @@ fn a_file_of_another_profile_is_refused_by_replay_and_described_by_info() {
         err.contains("profile \"other-robot\", not a sketchgrasp recording"),
         "{err}"
     );
-    let (ok, _, err) = sketchgrasp(&[
-        "demo",
-        "--replay",
-        other.to_str().unwrap(),
-        "--random-weights",
-        "1",
-    ]);
+    let (ok, _, err) = demo_replay(&other);
     assert!(!ok);
     assert!(err.contains("not a sketchgrasp recording"), "{err}");
 }
@@ -246,13 +251,7 @@ fn demo_replay_of_a_file_without_frames_says_what_is_missing() {
     };
     w.write(&schemas::encode_query(&query), 1, 1).unwrap();
     w.finish().unwrap();
-    let (ok, _, err) = sketchgrasp(&[
-        "demo",
-        "--replay",
-        path.to_str().unwrap(),
-        "--random-weights",
-        "1",
-    ]);
+    let (ok, _, err) = demo_replay(&path);
     assert!(!ok);
     assert!(err.contains("no camera frames"), "{err}");
 }

@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::mpsc;
 use std::time::Duration;
 
+use sketchgrasp_e2e::Watchdog;
 use sketchgrasp_recording::model::{CameraFrame, Header, SketchQuery};
 use sketchgrasp_recording::schemas;
 use sketchgrasp_recording::writer::{McapWriter, WriterOptions};
@@ -48,19 +48,9 @@ fn demo(args: &[&str]) -> String {
         .spawn()
         .expect("spawn sketchgrasp demo");
     let pid = child.id();
-    let (done, wait) = mpsc::channel::<()>();
-    let watchdog = std::thread::spawn(move || {
-        let fired = wait.recv_timeout(WATCHDOG) == Err(mpsc::RecvTimeoutError::Timeout);
-        if fired {
-            let _ = Command::new("kill")
-                .args(["-KILL", &pid.to_string()])
-                .status();
-        }
-        fired
-    });
+    let watchdog = Watchdog::arm(pid, WATCHDOG);
     let out = child.wait_with_output().expect("wait for the demo");
-    drop(done);
-    assert!(!watchdog.join().unwrap(), "watchdog: demo {args:?} hung");
+    assert!(!watchdog.disarm(), "watchdog: demo {args:?} hung");
     let (stdout, stderr) = (
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),

@@ -6,12 +6,12 @@
 //! `top --once --json` attached to a running graph sees every stage at a rate above zero, and
 //! `launch --trace` writes a trace the checker accepts at SIGINT, leaving no shared memory.
 
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use sketchgrasp_e2e::{forward_lines, Watchdog};
 use sketchgrasp_service_runtime::run_leftovers;
 
 const EXE: &str = env!("CARGO_BIN_EXE_sketchgrasp");
@@ -56,21 +56,6 @@ fn trace_check(file: &Path) -> String {
     text
 }
 
-/// Kills `child` if it outlives the watchdog; returns whether it had to.
-fn watchdog(pid: u32) -> (mpsc::Sender<()>, std::thread::JoinHandle<bool>) {
-    let (done, wait) = mpsc::channel::<()>();
-    let t = std::thread::spawn(move || {
-        let fired = wait.recv_timeout(WATCHDOG) == Err(mpsc::RecvTimeoutError::Timeout);
-        if fired {
-            let _ = Command::new("kill")
-                .args(["-KILL", &pid.to_string()])
-                .status();
-        }
-        fired
-    });
-    (done, t)
-}
-
 fn run(args: &[&str]) -> String {
     let child = Command::new(EXE)
         .args(args)
@@ -78,10 +63,9 @@ fn run(args: &[&str]) -> String {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn sketchgrasp");
-    let (done, dog) = watchdog(child.id());
+    let dog = Watchdog::arm(child.id(), WATCHDOG);
     let out = child.wait_with_output().unwrap();
-    drop(done);
-    assert!(!dog.join().unwrap(), "watchdog: {args:?} hung");
+    assert!(!dog.disarm(), "watchdog: {args:?} hung");
     let text =
         String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{args:?} failed:\n{text}");
@@ -171,16 +155,7 @@ fn background_launch(graph: &Path, trace: &Path) -> (Child, String) {
         .spawn()
         .expect("spawn the launcher");
     let (tx, rx) = mpsc::channel();
-    let stderr = child.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in std::io::BufReader::new(stderr)
-            .lines()
-            .map_while(Result::ok)
-        {
-            eprintln!("{line}");
-            let _ = tx.send(line);
-        }
-    });
+    forward_lines(child.stderr.take().unwrap(), tx);
     let deadline = Instant::now() + Duration::from_secs(60);
     while Instant::now() < deadline {
         if let Ok(line) = rx.recv_timeout(Duration::from_secs(1)) {
@@ -227,7 +202,7 @@ fn top_once_json_sees_every_stage_of_a_launched_graph_and_launch_traces_it() {
     );
     std::fs::write(&graph_file, graph).unwrap();
     let (mut launch, prefix) = background_launch(&graph_file, &trace);
-    let (done, dog) = watchdog(launch.id());
+    let dog = Watchdog::arm(launch.id(), WATCHDOG);
     let deadline = Instant::now() + Duration::from_secs(120);
     let snapshot = loop {
         let out = Command::new(EXE)
@@ -293,9 +268,8 @@ fn top_once_json_sees_every_stage_of_a_launched_graph_and_launch_traces_it() {
         .args(["-INT", &launch.id().to_string()])
         .status();
     let status = launch.wait().unwrap();
-    drop(done);
     assert!(
-        !dog.join().unwrap(),
+        !dog.disarm(),
         "watchdog: the launcher did not stop on SIGINT"
     );
     assert!(status.success(), "launch: {status}");

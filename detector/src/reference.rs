@@ -18,7 +18,10 @@ fn get<'a>(tensors: &'a [NamedTensor], name: &str) -> &'a [f32] {
         .data
 }
 
-fn linear_ref(x: &[f32], m: usize, w: &[f32], b: &[f32], relu: bool) -> Vec<f32> {
+/// The linear layer `layer` (its `.weight` and `.bias`) on `m` rows of `x`, then ReLU if asked.
+fn linear_ref(tensors: &[NamedTensor], layer: &str, x: &[f32], m: usize, relu: bool) -> Vec<f32> {
+    let w = get(tensors, &format!("{layer}.weight"));
+    let b = get(tensors, &format!("{layer}.bias"));
     let n = b.len();
     let mut y = matmul_nt_reference(x, w, m, w.len() / n, n);
     for row in y.chunks_exact_mut(n) {
@@ -57,20 +60,8 @@ pub fn rpn_forward(
             *v = (*v + bb).max(0.0);
         }
     }
-    let objectness = linear_ref(
-        &mid,
-        h * w,
-        get(tensors, "rpn.cls_logits.weight"),
-        get(tensors, "rpn.cls_logits.bias"),
-        false,
-    );
-    let deltas = linear_ref(
-        &mid,
-        h * w,
-        get(tensors, "rpn.bbox_pred.weight"),
-        get(tensors, "rpn.bbox_pred.bias"),
-        false,
-    );
+    let objectness = linear_ref(tensors, "rpn.cls_logits", &mid, h * w, false);
+    let deltas = linear_ref(tensors, "rpn.bbox_pred", &mid, h * w, false);
     debug_assert_eq!(objectness.len(), h * w * a);
     RpnMaps {
         h,
@@ -78,6 +69,20 @@ pub fn rpn_forward(
         objectness,
         deltas,
     }
+}
+
+/// ROI Align (reference) of every box over the literal F (`h × w × C`), at the trunk's stride.
+fn align_ref(cfg: &ModelConfig, f: &[f32], h: usize, w: usize, boxes: &[BoxXyxy]) -> Vec<f32> {
+    let r = &cfg.roi_head;
+    let scale = 1.0 / cfg.trunk.stride() as f32;
+    roi_align_reference(
+        f,
+        h,
+        w,
+        cfg.feature_channels(),
+        boxes,
+        RoiAlignParams::new(scale, r.pool_size, r.sampling_ratio),
+    )
 }
 
 /// The light ROI head on the literal F: ROI Align (C channels) → reduce + ReLU per bin → flatten
@@ -90,26 +95,11 @@ pub fn roi_head(
     w: usize,
     boxes: &[BoxXyxy],
 ) -> RoiOutput {
-    let c = cfg.feature_channels();
     let r = &cfg.roi_head;
     let (rc, p) = (r.reduce_channels, r.pool_size);
     let n = boxes.len();
-    let scale = 1.0 / cfg.trunk.stride() as f32;
-    let aligned = roi_align_reference(
-        f,
-        h,
-        w,
-        c,
-        boxes,
-        RoiAlignParams::new(scale, p, r.sampling_ratio),
-    );
-    let reduced = linear_ref(
-        &aligned,
-        n * p * p,
-        get(tensors, "roi_head.reduce.weight"),
-        get(tensors, "roi_head.reduce.bias"),
-        true,
-    );
+    let aligned = align_ref(cfg, f, h, w, boxes);
+    let reduced = linear_ref(tensors, "roi_head.reduce", &aligned, n * p * p, true);
     let mut flat = vec![0.0; n * rc * p * p];
     for i in 0..n {
         for y in 0..p {
@@ -121,35 +111,11 @@ pub fn roi_head(
             }
         }
     }
-    let x = linear_ref(
-        &flat,
-        n,
-        get(tensors, "roi_head.fc6.weight"),
-        get(tensors, "roi_head.fc6.bias"),
-        true,
-    );
-    let x = linear_ref(
-        &x,
-        n,
-        get(tensors, "roi_head.fc7.weight"),
-        get(tensors, "roi_head.fc7.bias"),
-        true,
-    );
+    let x = linear_ref(tensors, "roi_head.fc6", &flat, n, true);
+    let x = linear_ref(tensors, "roi_head.fc7", &x, n, true);
     RoiOutput {
-        class_logits: linear_ref(
-            &x,
-            n,
-            get(tensors, "roi_head.cls_score.weight"),
-            get(tensors, "roi_head.cls_score.bias"),
-            false,
-        ),
-        box_deltas: linear_ref(
-            &x,
-            n,
-            get(tensors, "roi_head.bbox_pred.weight"),
-            get(tensors, "roi_head.bbox_pred.bias"),
-            false,
-        ),
+        class_logits: linear_ref(tensors, "roi_head.cls_score", &x, n, false),
+        box_deltas: linear_ref(tensors, "roi_head.bbox_pred", &x, n, false),
     }
 }
 
@@ -193,15 +159,7 @@ pub fn roi_head_layer4(
     let c = cfg.feature_channels();
     let p = cfg.roi_head.pool_size;
     let n = boxes.len();
-    let scale = 1.0 / cfg.trunk.stride() as f32;
-    let aligned = roi_align_reference(
-        f,
-        h,
-        w,
-        c,
-        boxes,
-        RoiAlignParams::new(scale, p, cfg.roi_head.sampling_ratio),
-    );
+    let aligned = align_ref(cfg, f, h, w, boxes);
     let mut x = Tensor::from_vec(Nhwc::new(n, p, p, c), aligned).expect("aligned shape");
     let relu = |t: &mut Tensor| t.data_mut().iter_mut().for_each(|v| *v = v.max(0.0));
     for block in crate::layer4::layout(cfg) {
@@ -236,19 +194,7 @@ pub fn roi_head_layer4(
         }
     }
     RoiOutput {
-        class_logits: linear_ref(
-            &pooled,
-            n,
-            get(tensors, "roi_head.cls_score.weight"),
-            get(tensors, "roi_head.cls_score.bias"),
-            false,
-        ),
-        box_deltas: linear_ref(
-            &pooled,
-            n,
-            get(tensors, "roi_head.bbox_pred.weight"),
-            get(tensors, "roi_head.bbox_pred.bias"),
-            false,
-        ),
+        class_logits: linear_ref(tensors, "roi_head.cls_score", &pooled, n, false),
+        box_deltas: linear_ref(tensors, "roi_head.bbox_pred", &pooled, n, false),
     }
 }

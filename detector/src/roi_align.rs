@@ -163,7 +163,8 @@ fn bilinear_reference(map: &[f32], h: usize, w: usize, c: usize, ch: usize, y: f
         + ly * lx * at(y_high, x_high)
 }
 
-/// The naive reference for [`roi_align`]: torchvision's CPU kernel loop by loop.
+/// The naive reference for [`roi_align`]: torchvision's CPU kernel loop by loop. Deliberately
+/// independent of the fast path (its own sampling and interpolation): the tests compare the two.
 pub fn roi_align_reference(
     map: &[f32],
     h: usize,

@@ -1,18 +1,11 @@
 //! Bad input gets a clear typed error naming what was wrong, and model directories round-trip.
 
+mod common;
+
+use common::small_config;
 use sketchgrasp_detector::{DetectorError, Network};
 use sketchgrasp_model::config::{ModelConfig, TrunkConfig};
 use sketchgrasp_model::{Nhwc, Tensor};
-
-fn small_config() -> ModelConfig {
-    let mut cfg = ModelConfig::paper();
-    cfg.trunk = TrunkConfig::resnet18(4);
-    cfg.sketch.hidden = 8;
-    cfg.rpn.mid_channels = 8;
-    cfg.roi_head.reduce_channels = 4;
-    cfg.roi_head.fc_width = 16;
-    cfg
-}
 
 #[test]
 fn images_of_the_wrong_size_or_channel_count_are_rejected() {

@@ -1,23 +1,15 @@
 //! The folded fast head against the literal one, proposals from planted RPN maps, and the shapes of
 //! every stage at 640×480 and 1280×720.
 
+mod common;
+
+use common::small_config;
 use rand::{Rng, SeedableRng};
 use sketchgrasp_detector::boxes::BoxXyxy;
 use sketchgrasp_detector::head::{random_head_tensors, GraspHead, RpnMaps};
-use sketchgrasp_detector::{reference, Network};
+use sketchgrasp_detector::{reference, Detection, FoldedQuery, Network};
 use sketchgrasp_model::config::{ModelConfig, TrunkConfig};
-use sketchgrasp_model::{Nhwc, Tensor, Weights};
-
-/// A small network: C = 16, M = 8, R = 4, F = 16, the paper's anchors and 19 classes.
-fn small_config() -> ModelConfig {
-    let mut cfg = ModelConfig::paper();
-    cfg.trunk = TrunkConfig::resnet18(4);
-    cfg.sketch.hidden = 8;
-    cfg.rpn.mid_channels = 8;
-    cfg.roi_head.reduce_channels = 4;
-    cfg.roi_head.fc_width = 16;
-    cfg
-}
+use sketchgrasp_model::{NamedTensor, Nhwc, Tensor, Weights};
 
 fn random_vec(rng: &mut impl Rng, n: usize, scale: f32) -> Vec<f32> {
     (0..n)
@@ -36,6 +28,40 @@ fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
     }
 }
 
+/// A head built from `tensors`, a random Fc (h × w) and Fs drawn from `seed`, and the staged
+/// detection (top 20) of that query on that map.
+struct Staged {
+    head: GraspHead,
+    fc: Vec<f32>,
+    fs: Vec<f32>,
+    fc_t: Tensor,
+    q: FoldedQuery,
+    det: Detection,
+}
+
+fn staged(cfg: &ModelConfig, tensors: &[NamedTensor], seed: u64, h: usize, w: usize) -> Staged {
+    let head = GraspHead::new(
+        cfg,
+        &mut Weights::from_tensors("t", tensors.to_vec()).unwrap(),
+    )
+    .unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let c = cfg.feature_channels();
+    let fc = random_vec(&mut rng, h * w * c, 1.0);
+    let fs = random_vec(&mut rng, c, 2.0);
+    let fc_t = Tensor::from_vec(Nhwc::new(1, h, w, c), fc.clone()).unwrap();
+    let q = head.fold_query(&fs).unwrap();
+    let det = head.detect_staged(fc_t.view(), &q, 20).unwrap();
+    Staged {
+        head,
+        fc,
+        fs,
+        fc_t,
+        q,
+        det,
+    }
+}
+
 #[test]
 fn folded_head_equals_the_literal_computation() {
     let cfg = small_config();
@@ -50,19 +76,10 @@ fn folded_head_equals_the_literal_computation() {
             t
         })
         .collect();
-    let head = GraspHead::new(
-        &cfg,
-        &mut Weights::from_tensors("t", tensors.clone()).unwrap(),
-    )
-    .unwrap();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
-    let (h, w, c) = (5, 7, cfg.feature_channels());
-    let fc = random_vec(&mut rng, h * w * c, 1.0);
-    let fs = random_vec(&mut rng, c, 2.0);
-    let fc_t = Tensor::from_vec(Nhwc::new(1, h, w, c), fc.clone()).unwrap();
-
-    let q = head.fold_query(&fs).unwrap();
-    let det = head.detect_staged(fc_t.view(), &q, 20).unwrap();
+    let (h, w) = (5, 7);
+    let Staged {
+        head, fc, fs, det, ..
+    } = staged(&cfg, &tensors, 12, h, w);
 
     let f = reference::fused_map(&tensors, &fc, &fs);
     let rpn_ref = reference::rpn_forward(&cfg, &tensors, &f, h, w);
@@ -208,18 +225,15 @@ fn folded_layer4_head_equals_the_literal_computation() {
                 t.data.iter_mut().for_each(|v| *v *= 30.0);
             }
         }
-        let head = GraspHead::new(
-            &cfg,
-            &mut Weights::from_tensors("t", tensors.clone()).unwrap(),
-        )
-        .unwrap();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(22);
-        let (h, w, c) = (4, 6, cfg.feature_channels());
-        let fc = random_vec(&mut rng, h * w * c, 1.0);
-        let fs = random_vec(&mut rng, c, 2.0);
-        let fc_t = Tensor::from_vec(Nhwc::new(1, h, w, c), fc.clone()).unwrap();
-        let q = head.fold_query(&fs).unwrap();
-        let det = head.detect_staged(fc_t.view(), &q, 20).unwrap();
+        let (h, w) = (4, 6);
+        let Staged {
+            head,
+            fc,
+            fs,
+            fc_t,
+            q,
+            det,
+        } = staged(&cfg, &tensors, 22, h, w);
         assert!(!det.proposals.boxes.is_empty());
         assert!(
             head.roi_reduce(fc_t.view(), &q).is_err(),

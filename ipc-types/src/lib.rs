@@ -28,6 +28,15 @@
 //! ```
 
 use iceoryx2::prelude::*;
+use serde::{Deserialize, Serialize};
+
+mod frame;
+mod qos;
+mod query;
+
+pub use frame::*;
+pub use qos::*;
+pub use query::*;
 
 /// Service names, relative: the runtime prefixes nothing, isolation comes from the iceoryx2
 /// config prefix (`cfg.global.prefix`), one per run.
@@ -119,7 +128,7 @@ pub struct StageStamp {
 
 /// Pinhole intrinsics of the colour camera, pixels; depth is registered to colour.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("sketchgrasp::Intrinsics")]
 pub struct Intrinsics {
     pub fx: f32,
@@ -140,7 +149,7 @@ pub mod frame_source {
 /// What the camera saw: image size, intrinsics and source. Copied into every downstream header so
 /// that the detector and the executor know the frame without opening it.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("sketchgrasp::FrameMeta")]
 pub struct FrameMeta {
     pub width: u32,
@@ -159,7 +168,7 @@ pub struct FrameMeta {
 
 /// Shape of an f32 tensor payload, NHWC with N = 1 (`[f32]` services only).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("sketchgrasp::TensorMeta")]
 pub struct TensorMeta {
     pub height: u32,
@@ -261,192 +270,6 @@ impl Header {
     }
 }
 
-/// Byte length of a `camera/frame` payload: RGB8 (`3·w·h`) then depth u16 (`2·w·h`).
-pub fn frame_len(width: usize, height: usize) -> usize {
-    width * height * 5
-}
-
-/// Byte offset of the depth plane in a `camera/frame` payload.
-pub fn frame_depth_offset(width: usize, height: usize) -> usize {
-    width * height * 3
-}
-
-/// A frame payload whose length does not match the header's size.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("frame payload has {len} bytes, a {width}×{height} frame needs {expected}")]
-pub struct FrameSizeError {
-    pub len: usize,
-    pub width: usize,
-    pub height: usize,
-    pub expected: usize,
-}
-
-/// Splits a frame payload into RGB8 bytes and the depth plane in millimetres, in place.
-pub fn split_frame(
-    payload: &[u8],
-    width: usize,
-    height: usize,
-) -> Result<(&[u8], &[u16]), FrameSizeError> {
-    let expected = frame_len(width, height);
-    if payload.len() != expected {
-        return Err(FrameSizeError {
-            len: payload.len(),
-            width,
-            height,
-            expected,
-        });
-    }
-    let (rgb, depth) = payload.split_at(frame_depth_offset(width, height));
-    // SAFETY: u16 has no invalid bit patterns; `align_to` only yields the aligned middle.
-    let (head, depth, tail) = unsafe { depth.align_to::<u16>() };
-    if !head.is_empty() || !tail.is_empty() {
-        // Only reachable for a payload not allocated by iceoryx2 at the service alignment.
-        return Err(FrameSizeError {
-            len: payload.len(),
-            width,
-            height,
-            expected,
-        });
-    }
-    Ok((rgb, depth))
-}
-
-/// Mutable form of [`split_frame`], for a camera writing into a loaned sample.
-pub fn split_frame_mut(
-    payload: &mut [u8],
-    width: usize,
-    height: usize,
-) -> Result<(&mut [u8], &mut [u16]), FrameSizeError> {
-    let expected = frame_len(width, height);
-    let len = payload.len();
-    if len != expected {
-        return Err(FrameSizeError {
-            len,
-            width,
-            height,
-            expected,
-        });
-    }
-    let (rgb, depth) = payload.split_at_mut(frame_depth_offset(width, height));
-    // SAFETY: u16 has no invalid bit patterns; `align_to_mut` only yields the aligned middle.
-    let (head, depth, tail) = unsafe { depth.align_to_mut::<u16>() };
-    if !head.is_empty() || !tail.is_empty() {
-        return Err(FrameSizeError {
-            len,
-            width,
-            height,
-            expected,
-        });
-    }
-    Ok((rgb, depth))
-}
-
-/// Points a query can hold (QuickDraw drawings after simplification have a few hundred).
-pub const QUERY_MAX_POINTS: usize = 4096;
-/// Strokes a query can hold.
-pub const QUERY_MAX_STROKES: usize = 256;
-
-/// A sketch as strokes: points in drawing order, `stroke_ends[i]` is one past the last point of
-/// stroke `i`. Coordinates in the source's units, y down.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("sketchgrasp::SketchQuery")]
-pub struct SketchQuery {
-    /// Unique per sketch within a run, from 1; a new id switches the target.
-    pub query_id: u64,
-    pub category: Category,
-    pub stroke_count: u32,
-    pub point_count: u32,
-    pub stroke_ends: [u32; QUERY_MAX_STROKES],
-    pub points: [[f32; 2]; QUERY_MAX_POINTS],
-}
-
-impl Default for SketchQuery {
-    fn default() -> Self {
-        Self {
-            query_id: 0,
-            category: Category::default(),
-            stroke_count: 0,
-            point_count: 0,
-            stroke_ends: [0; QUERY_MAX_STROKES],
-            points: [[0.0; 2]; QUERY_MAX_POINTS],
-        }
-    }
-}
-
-/// A sketch that does not fit a [`SketchQuery`], or a query message that is inconsistent.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum QueryError {
-    #[error("the sketch has {0} strokes, a query holds at most {QUERY_MAX_STROKES}")]
-    TooManyStrokes(usize),
-    #[error("the sketch has {0} points, a query holds at most {QUERY_MAX_POINTS}")]
-    TooManyPoints(usize),
-    #[error("query stroke {stroke} ends at point {end}, which is before its start or past point_count {count}")]
-    BadStrokeEnd { stroke: usize, end: u32, count: u32 },
-    #[error("query counts out of range: {strokes} strokes, {points} points")]
-    BadCounts { strokes: u32, points: u32 },
-}
-
-impl SketchQuery {
-    /// Fills a query from strokes; fails when the sketch exceeds the fixed capacity.
-    pub fn from_strokes<'a, I>(
-        query_id: u64,
-        category: Category,
-        strokes: I,
-    ) -> Result<Self, QueryError>
-    where
-        I: IntoIterator<Item = &'a [[f32; 2]]>,
-    {
-        let mut q = Self {
-            query_id,
-            category,
-            ..Self::default()
-        };
-        let mut n = 0usize;
-        let mut s = 0usize;
-        let mut strokes = strokes.into_iter();
-        while let Some(stroke) = strokes.next() {
-            // The error names the sketch's whole size, not where the count crossed the limit.
-            if s == QUERY_MAX_STROKES {
-                return Err(QueryError::TooManyStrokes(s + 1 + strokes.count()));
-            }
-            if n + stroke.len() > QUERY_MAX_POINTS {
-                let rest: usize = strokes.map(<[_]>::len).sum();
-                return Err(QueryError::TooManyPoints(n + stroke.len() + rest));
-            }
-            q.points[n..n + stroke.len()].copy_from_slice(stroke);
-            n += stroke.len();
-            q.stroke_ends[s] = n as u32;
-            s += 1;
-        }
-        q.stroke_count = s as u32;
-        q.point_count = n as u32;
-        Ok(q)
-    }
-
-    /// The strokes, checked: a message from shared memory is untrusted input.
-    pub fn strokes(&self) -> Result<Vec<&[[f32; 2]]>, QueryError> {
-        let (strokes, points) = (self.stroke_count, self.point_count);
-        if strokes as usize > QUERY_MAX_STROKES || points as usize > QUERY_MAX_POINTS {
-            return Err(QueryError::BadCounts { strokes, points });
-        }
-        let mut out = Vec::with_capacity(strokes as usize);
-        let mut start = 0u32;
-        for (i, &end) in self.stroke_ends[..strokes as usize].iter().enumerate() {
-            if end < start || end > points {
-                return Err(QueryError::BadStrokeEnd {
-                    stroke: i,
-                    end,
-                    count: points,
-                });
-            }
-            out.push(&self.points[start as usize..end as usize]);
-            start = end;
-        }
-        Ok(out)
-    }
-}
-
 /// One oriented grasp rectangle in image pixels (see `sketchgrasp_model::grasp::Grasp`): centre,
 /// opening `w`, jaw size `h`, `theta_deg ∈ [0, 180)` counter-clockwise on screen, score.
 #[repr(C)]
@@ -459,6 +282,49 @@ pub struct GraspRect {
     pub h: f32,
     pub theta_deg: f32,
     pub score: f32,
+}
+
+// The shared-memory layout is its own `repr(C)` type; these are the only field-by-field copies.
+impl From<GraspRect> for sketchgrasp_grasp::Grasp {
+    fn from(g: GraspRect) -> Self {
+        let GraspRect {
+            x,
+            y,
+            w,
+            h,
+            theta_deg,
+            score,
+        } = g;
+        Self {
+            x,
+            y,
+            w,
+            h,
+            theta_deg,
+            score,
+        }
+    }
+}
+
+impl From<sketchgrasp_grasp::Grasp> for GraspRect {
+    fn from(g: sketchgrasp_grasp::Grasp) -> Self {
+        let sketchgrasp_grasp::Grasp {
+            x,
+            y,
+            w,
+            h,
+            theta_deg,
+            score,
+        } = g;
+        Self {
+            x,
+            y,
+            w,
+            h,
+            theta_deg,
+            score,
+        }
+    }
 }
 
 /// Detections a message holds (the top-k of the detector).
@@ -523,6 +389,18 @@ pub mod outcome_status {
     pub const REJECTED: u32 = 4;
     /// Executed, but no ground truth to judge it by (real camera, image folder).
     pub const UNJUDGED: u32 = 5;
+
+    /// The status as a word, for logs and JSON.
+    pub fn name(status: u32) -> &'static str {
+        match status {
+            HIT => "hit",
+            MISS => "miss",
+            NO_GRASP => "no grasp",
+            REJECTED => "rejected",
+            UNJUDGED => "unjudged",
+            _ => "unknown",
+        }
+    }
 }
 
 /// The result of executing (or declining) the top grasp of one frame.
@@ -539,83 +417,6 @@ pub struct GraspOutcome {
     /// The category of the object the grasp landed on, when the judge knows it.
     pub grasped_category: Category,
 }
-
-/// Shared-memory sizing of one pub/sub service. Every process opening the service uses these
-/// numbers, so the creator and the openers agree.
-///
-/// Slots per publisher = `max_subscribers × (buffer + borrowed) + history + loaned`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Qos {
-    pub max_publishers: usize,
-    pub max_subscribers: usize,
-    /// Subscriber buffer.
-    pub buffer: usize,
-    /// Samples a subscriber may hold at once.
-    pub borrowed: usize,
-    pub history: usize,
-    /// Samples a publisher may loan at once.
-    pub loaned: usize,
-    /// Overwrite the oldest when a subscriber's buffer is full (frames, features); `false` for
-    /// commands, which never drop.
-    pub safe_overflow: bool,
-}
-
-impl Qos {
-    pub fn slots_per_publisher(&self) -> usize {
-        self.max_subscribers * (self.buffer + self.borrowed) + self.history + self.loaned
-    }
-}
-
-/// Subscribers each service admits: its consumers, a recorder and one spare (profilers, tests).
-pub const MAX_SUBSCRIBERS: usize = 4;
-/// Publishers each service admits: the source and a replayer.
-pub const MAX_PUBLISHERS: usize = 2;
-
-/// The sizing of each pipeline service, by name; `None` for a name that is not ours.
-pub fn qos(service: &str) -> Option<Qos> {
-    let stream = Qos {
-        max_publishers: MAX_PUBLISHERS,
-        max_subscribers: MAX_SUBSCRIBERS,
-        buffer: 1,
-        borrowed: 1,
-        history: 1,
-        loaned: 1,
-        safe_overflow: true,
-    };
-    Some(match service {
-        // The executor holds the last few frames to match detections to their depth.
-        names::CAMERA_FRAME => Qos {
-            buffer: 2,
-            borrowed: 4,
-            ..stream
-        },
-        // History 1: a late (or restarted) subscriber gets the current query and Fs.
-        names::SKETCH_QUERY | names::SKETCH_FEATURES => Qos {
-            buffer: 2,
-            ..stream
-        },
-        // The detector may hold one map while it waits for its query's Fs, and take the next.
-        names::IMAGE_FEATURES => Qos {
-            borrowed: 2,
-            ..stream
-        },
-        names::GRASP_DETECTIONS => Qos {
-            buffer: 4,
-            ..stream
-        },
-        // Commands and outcomes never drop: a full buffer blocks the publisher briefly.
-        names::GRASP_COMMAND | names::GRASP_OUTCOME => Qos {
-            buffer: 16,
-            safe_overflow: false,
-            ..stream
-        },
-        _ => return None,
-    })
-}
-
-/// Event-service sizing: every process of a service may hold a notifier and a listener.
-pub const EVENT_MAX_NOTIFIERS: usize = MAX_PUBLISHERS + 2;
-pub const EVENT_MAX_LISTENERS: usize = MAX_SUBSCRIBERS + 2;
 
 /// Feature channels the services size their shared memory for by default (ResNet-50 Fc).
 pub const DEFAULT_FEATURE_CHANNELS: usize = 1024;

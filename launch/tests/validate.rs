@@ -50,6 +50,14 @@ fn single(text: &str, node: Option<&str>, field: &str) -> ValidationError {
     e
 }
 
+/// For each `(from, to, node, field)`: [`GOOD`] with `from` replaced by `to` has the single
+/// error naming `node` and `field`.
+fn each_single(cases: &[(&str, &str, Option<&str>, &str)]) {
+    for (from, to, node, field) in cases {
+        single(&GOOD.replace(from, to), *node, field);
+    }
+}
+
 const GOOD: &str = r#"
 [graph]
 name = "demo"
@@ -142,10 +150,20 @@ fn unknown_field_in_a_node() {
 
 #[test]
 fn unknown_field_in_graph_and_in_ready() {
-    let text = GOOD.replace("name = \"demo\"", "name = \"demo\"\nprefx = \"x\"");
-    single(&text, None, "graph.prefx");
-    let text = GOOD.replace("timeout_s = 2.0", "timeout = 2.0");
-    single(&text, Some("image-encoder"), "ready.timeout");
+    each_single(&[
+        (
+            "name = \"demo\"",
+            "name = \"demo\"\nprefx = \"x\"",
+            None,
+            "graph.prefx",
+        ),
+        (
+            "timeout_s = 2.0",
+            "timeout = 2.0",
+            Some("image-encoder"),
+            "ready.timeout",
+        ),
+    ]);
 }
 
 #[test]
@@ -292,47 +310,54 @@ fn inconsistent_restart_fields() {
     let text = GOOD.replace("required = true", "required = true\nmax_restarts = 3");
     let e = single(&text, Some("detector"), "max_restarts");
     assert!(e.to_string().contains("never"), "{e}");
-    let text = GOOD.replace("restart_delay_s = 0.1", "restart_delay_s = -1.0");
-    single(&text, Some("camera"), "restart_delay_s");
-    let text = GOOD.replace(
-        "restart_delay_s = 0.1",
-        "restart_delay_s = 0.1\nrestart_backoff = 0.5",
-    );
-    single(&text, Some("camera"), "restart_backoff");
-    let text = GOOD.replace(
-        "restart_delay_s = 0.1",
-        "restart_delay_s = 5.0\nrestart_max_delay_s = 1.0",
-    );
-    single(&text, Some("camera"), "restart_max_delay_s");
-    let text = GOOD.replace(
-        "restart_delay_s = 0.1",
-        "restart_delay_s = 0.1\nrestart_window_s = 0.0",
-    );
-    single(&text, Some("camera"), "restart_window_s");
-    let text = GOOD.replace(
-        "restart_delay_s = 0.1",
-        "restart_delay_s = 0.1\nmax_restarts = 0",
-    );
-    single(&text, Some("camera"), "max_restarts");
+    // Each a bad value of the camera's restart tuning.
+    for (to, field) in [
+        ("restart_delay_s = -1.0", "restart_delay_s"),
+        (
+            "restart_delay_s = 0.1\nrestart_backoff = 0.5",
+            "restart_backoff",
+        ),
+        (
+            "restart_delay_s = 5.0\nrestart_max_delay_s = 1.0",
+            "restart_max_delay_s",
+        ),
+        (
+            "restart_delay_s = 0.1\nrestart_window_s = 0.0",
+            "restart_window_s",
+        ),
+        ("restart_delay_s = 0.1\nmax_restarts = 0", "max_restarts"),
+    ] {
+        single(
+            &GOOD.replace("restart_delay_s = 0.1", to),
+            Some("camera"),
+            field,
+        );
+    }
 }
 
 #[test]
 fn contradictory_ready_conditions() {
-    let text = GOOD.replace(
-        "log_line = \"ready\",",
-        "log_line = \"ready\", file_exists = \"x\",",
-    );
-    single(&text, Some("image-encoder"), "ready");
-    let text = GOOD.replace(
-        "log_line = \"ready\", timeout_s = 2.0",
-        "log_line = \"ready\", timeout_s = -2.0",
-    );
-    single(&text, Some("image-encoder"), "ready.timeout_s");
-    let text = GOOD.replace(
-        "log_line = \"ready\", timeout_s = 2.0",
-        "process_started = false",
-    );
-    single(&text, Some("image-encoder"), "ready.process_started");
+    let encoder = Some("image-encoder");
+    each_single(&[
+        (
+            "log_line = \"ready\",",
+            "log_line = \"ready\", file_exists = \"x\",",
+            encoder,
+            "ready",
+        ),
+        (
+            "log_line = \"ready\", timeout_s = 2.0",
+            "log_line = \"ready\", timeout_s = -2.0",
+            encoder,
+            "ready.timeout_s",
+        ),
+        (
+            "log_line = \"ready\", timeout_s = 2.0",
+            "process_started = false",
+            encoder,
+            "ready.process_started",
+        ),
+    ]);
 }
 
 #[test]
@@ -375,7 +400,7 @@ fn the_shipped_graph_files_run_every_service_through_the_sketchgrasp_binary() {
     let exe = dir.path().join("sketchgrasp");
     std::fs::write(&exe, "#!/bin/sh\nexit 0\n").expect("write");
     std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).expect("chmod");
-    for file in ["demo.toml", "robot.toml"] {
+    for file in ["demo.toml", "robot.toml", "station.toml"] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
         let text = std::fs::read_to_string(&path).expect("read the graph file");
         let context = PlanContext {

@@ -74,9 +74,30 @@ impl ShapeError {
             got: got.to_string(),
         }
     }
+
+    /// `Ok` when `got == expected`, else [`ShapeError::mismatch`] with both.
+    pub(crate) fn expect_eq<T: PartialEq + std::fmt::Display>(
+        op: &'static str,
+        what: &'static str,
+        expected: T,
+        got: T,
+    ) -> Result<(), Self> {
+        if got != expected {
+            return Err(Self::mismatch(op, what, expected, got));
+        }
+        Ok(())
+    }
 }
 
 /// An owned NHWC f32 tensor.
+/// `Err(BufferLength)` unless a buffer of `len` floats holds exactly `shape`.
+fn check_buffer_len(shape: Nhwc, len: usize) -> Result<(), ShapeError> {
+    if len != shape.len() {
+        return Err(ShapeError::BufferLength { shape, len });
+    }
+    Ok(())
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tensor {
     shape: Nhwc,
@@ -91,12 +112,7 @@ impl Tensor {
         }
     }
     pub fn from_vec(shape: Nhwc, data: Vec<f32>) -> Result<Self, ShapeError> {
-        if data.len() != shape.len() {
-            return Err(ShapeError::BufferLength {
-                shape,
-                len: data.len(),
-            });
-        }
+        check_buffer_len(shape, data.len())?;
         Ok(Self { shape, data })
     }
     pub fn shape(&self) -> Nhwc {
@@ -141,12 +157,7 @@ pub struct TensorView<'a> {
 impl<'a> TensorView<'a> {
     /// Fails unless `data.len()` is exactly `shape.len()`.
     pub fn new(data: &'a [f32], shape: Nhwc) -> Result<Self, ShapeError> {
-        if data.len() != shape.len() {
-            return Err(ShapeError::BufferLength {
-                shape,
-                len: data.len(),
-            });
-        }
+        check_buffer_len(shape, data.len())?;
         Ok(Self { shape, data })
     }
     pub fn shape(&self) -> Nhwc {
@@ -181,12 +192,7 @@ pub struct TensorViewMut<'a> {
 impl<'a> TensorViewMut<'a> {
     /// Fails unless `data.len()` is exactly `shape.len()`.
     pub fn new(data: &'a mut [f32], shape: Nhwc) -> Result<Self, ShapeError> {
-        if data.len() != shape.len() {
-            return Err(ShapeError::BufferLength {
-                shape,
-                len: data.len(),
-            });
-        }
+        check_buffer_len(shape, data.len())?;
         Ok(Self { shape, data })
     }
     pub fn shape(&self) -> Nhwc {
@@ -242,14 +248,12 @@ pub fn normalize_imagenet_rgb8_into(
             s,
         ));
     }
-    if rgb.len() != s.len() {
-        return Err(ShapeError::mismatch(
-            "normalize_imagenet_rgb8",
-            "RGB8 byte count",
-            s.len(),
-            rgb.len(),
-        ));
-    }
+    ShapeError::expect_eq(
+        "normalize_imagenet_rgb8",
+        "RGB8 byte count",
+        s.len(),
+        rgb.len(),
+    )?;
     let scale = [0, 1, 2].map(|c| 1.0 / (255.0 * IMAGENET_STD[c]));
     let shift = [0, 1, 2].map(|c| -IMAGENET_MEAN[c] / IMAGENET_STD[c]);
     for (dst, src) in out.data_mut().chunks_exact_mut(3).zip(rgb.chunks_exact(3)) {

@@ -28,18 +28,11 @@ pub const BN_EPS: f32 = 1e-5;
 const STEM_POOL: Pool2dParams = Pool2dParams::new(3, 2, 1);
 
 #[derive(Debug)]
-enum Block {
-    Basic {
-        conv1: NormConv,
-        conv2: NormConv,
-        downsample: Option<NormConv>,
-    },
-    Bottleneck {
-        conv1: NormConv,
-        conv2: NormConv,
-        conv3: NormConv,
-        downsample: Option<NormConv>,
-    },
+struct Block {
+    /// The main path: `conv1, conv2` (basic) or `conv1, conv2, conv3` (bottleneck), a ReLU after
+    /// each but the last, which takes the shortcut and ReLU in its epilogue.
+    convs: Vec<NormConv>,
+    downsample: Option<NormConv>,
 }
 
 /// A trunk convolution with its BatchNorm: folded into the weights (running statistics), or kept
@@ -221,27 +214,17 @@ impl Trunk {
                 .map(&mut load)
                 .collect::<Result<Vec<_>, _>>()?
                 .into_iter();
-            let mut next = || convs.next().expect("layout and block kind agree");
-            let block = match config.block {
-                BlockKind::Basic => {
-                    let (conv1, conv2) = (next(), next());
-                    Block::Basic {
-                        conv1,
-                        conv2,
-                        downsample: convs.next(),
-                    }
-                }
-                BlockKind::Bottleneck => {
-                    let (conv1, conv2, conv3) = (next(), next(), next());
-                    Block::Bottleneck {
-                        conv1,
-                        conv2,
-                        conv3,
-                        downsample: convs.next(),
-                    }
-                }
+            let main = match config.block {
+                BlockKind::Basic => 2,
+                BlockKind::Bottleneck => 3,
             };
-            blocks.push(block);
+            let main = (0..main)
+                .map(|_| convs.next().expect("layout and block kind agree"))
+                .collect();
+            blocks.push(Block {
+                convs: main,
+                downsample: convs.next(),
+            });
         }
         Ok(Self {
             config: config.clone(),
@@ -315,15 +298,9 @@ impl Trunk {
         let mut s = self.stem.output_shape(check_input(input)?)?;
         s = STEM_POOL.output_shape(s)?;
         for b in &self.blocks {
-            s = match b {
-                Block::Basic { conv1, conv2, .. } => conv2.output_shape(conv1.output_shape(s)?)?,
-                Block::Bottleneck {
-                    conv1,
-                    conv2,
-                    conv3,
-                    ..
-                } => conv3.output_shape(conv2.output_shape(conv1.output_shape(s)?)?)?,
-            };
+            for c in &b.convs {
+                s = c.output_shape(s)?;
+            }
         }
         Ok(s)
     }
@@ -339,33 +316,12 @@ impl Trunk {
         let mut s = count(&self.stem, check_input(input)?)?;
         s = STEM_POOL.output_shape(s)?;
         for b in &self.blocks {
-            let x = s;
-            s = match b {
-                Block::Basic {
-                    conv1,
-                    conv2,
-                    downsample,
-                } => {
-                    if let Some(d) = downsample {
-                        count(d, x)?;
-                    }
-                    let t = count(conv1, x)?;
-                    count(conv2, t)?
-                }
-                Block::Bottleneck {
-                    conv1,
-                    conv2,
-                    conv3,
-                    downsample,
-                } => {
-                    if let Some(d) = downsample {
-                        count(d, x)?;
-                    }
-                    let t = count(conv1, x)?;
-                    let t = count(conv2, t)?;
-                    count(conv3, t)?
-                }
-            };
+            if let Some(d) = &b.downsample {
+                count(d, s)?;
+            }
+            for c in &b.convs {
+                s = count(c, s)?;
+            }
         }
         Ok(total)
     }
@@ -385,14 +341,7 @@ impl Trunk {
         par: Par,
     ) -> Result<(), ShapeError> {
         let want = self.output_shape(input.shape())?;
-        if output.shape() != want {
-            return Err(ShapeError::mismatch(
-                "trunk",
-                "output shape",
-                want,
-                output.shape(),
-            ));
-        }
+        ShapeError::expect_eq("trunk", "output shape", want, output.shape())?;
         let mut guard = self.buffers.try_lock().ok();
         let mut local = Vec::new();
         let bufs: &mut Vec<Vec<f32>> = match guard.as_deref_mut() {
@@ -438,47 +387,27 @@ impl Trunk {
         for (i, blk) in self.blocks.iter().enumerate() {
             let x = s;
             let last = i + 1 == n_blocks;
-            match blk {
-                Block::Basic {
-                    conv1,
-                    conv2,
-                    downsample,
-                } => {
-                    let t = conv1.output_shape(x)?;
-                    conv(conv1, view(a, x), view_mut(b, t), Epilogue::RELU)?;
-                    s = conv2.output_shape(t)?;
-                    let res = shortcut(downsample, a, x, d, s, &conv)?;
-                    let dst = if last {
-                        output.rb_mut()
-                    } else {
-                        view_mut(c, s)
-                    };
-                    conv(conv2, view(b, t), dst, Epilogue::residual_relu(res))?;
-                    // The block's output (in `c`) becomes the next block's input.
-                    std::mem::swap(a, c);
-                }
-                Block::Bottleneck {
-                    conv1,
-                    conv2,
-                    conv3,
-                    downsample,
-                } => {
-                    let t1 = conv1.output_shape(x)?;
-                    conv(conv1, view(a, x), view_mut(b, t1), Epilogue::RELU)?;
-                    let t2 = conv2.output_shape(t1)?;
-                    conv(conv2, view(b, t1), view_mut(c, t2), Epilogue::RELU)?;
-                    s = conv3.output_shape(t2)?;
-                    let res = shortcut(downsample, a, x, d, s, &conv)?;
-                    // `b` (conv1's output) is free again: the block's output goes there.
-                    let dst = if last {
-                        output.rb_mut()
-                    } else {
-                        view_mut(b, s)
-                    };
-                    conv(conv3, view(c, t2), dst, Epilogue::residual_relu(res))?;
-                    std::mem::swap(a, b);
-                }
+            let (last_conv, inner) = blk.convs.split_last().expect("a block has convolutions");
+            let (first, middle) = inner.split_first().expect("a block has two or more");
+            // The main path ping-pongs through `b` and `c`, its current activation kept in `b`.
+            let mut t = first.output_shape(x)?;
+            conv(first, view(a, x), view_mut(b, t), Epilogue::RELU)?;
+            for m in middle {
+                let o = m.output_shape(t)?;
+                conv(m, view(b, t), view_mut(c, o), Epilogue::RELU)?;
+                std::mem::swap(b, c);
+                t = o;
             }
+            s = last_conv.output_shape(t)?;
+            let res = shortcut(&blk.downsample, a, x, d, s, &conv)?;
+            let dst = if last {
+                output.rb_mut()
+            } else {
+                view_mut(c, s)
+            };
+            conv(last_conv, view(b, t), dst, Epilogue::residual_relu(res))?;
+            // The block's output (in `c`) becomes the next block's input.
+            std::mem::swap(a, c);
         }
         if n_blocks == 0 {
             output.data_mut().copy_from_slice(view(a, s).data());
@@ -506,9 +435,7 @@ fn shortcut<'a>(
 }
 
 fn check_input(input: Nhwc) -> Result<Nhwc, ShapeError> {
-    if input.c != 3 {
-        return Err(ShapeError::mismatch("trunk", "input channels", 3, input.c));
-    }
+    ShapeError::expect_eq("trunk", "input channels", 3, input.c)?;
     Ok(input)
 }
 

@@ -139,18 +139,21 @@ fn conv_regression_cases() {
 fn conv_rejects_bad_shapes_by_name() {
     let p = Conv2dParams::new(4, 8, 3);
     let conv = Conv2d::new(p, &vec![0.0; p.weight_len()], None, None).unwrap();
-    let x = Tensor::zeros(Nhwc::new(1, 5, 5, 3));
-    let mut y = Tensor::zeros(Nhwc::new(1, 3, 3, 8));
-    let e = conv
-        .forward(x.view(), y.view_mut(), Epilogue::NONE, par_threads(1))
-        .unwrap_err();
-    assert!(e.to_string().contains("input channels"), "{e}");
-    let x = Tensor::zeros(Nhwc::new(1, 5, 5, 4));
-    let mut y = Tensor::zeros(Nhwc::new(1, 4, 3, 8));
-    let e = conv
-        .forward(x.view(), y.view_mut(), Epilogue::NONE, par_threads(1))
-        .unwrap_err();
-    assert!(e.to_string().contains("output shape"), "{e}");
+    for (input, output, named) in [
+        (
+            Nhwc::new(1, 5, 5, 3),
+            Nhwc::new(1, 3, 3, 8),
+            "input channels",
+        ),
+        (Nhwc::new(1, 5, 5, 4), Nhwc::new(1, 4, 3, 8), "output shape"),
+    ] {
+        let x = Tensor::zeros(input);
+        let mut y = Tensor::zeros(output);
+        let e = conv
+            .forward(x.view(), y.view_mut(), Epilogue::NONE, par_threads(1))
+            .unwrap_err();
+        assert!(e.to_string().contains(named), "{e}");
+    }
     let small = Tensor::zeros(Nhwc::new(1, 2, 2, 4));
     assert!(conv.output_shape(small.shape()).is_err());
     let e = Conv2d::new(p, &[0.0; 5], None, None).unwrap_err();

@@ -77,6 +77,17 @@ fn fast_matches_reference(config: TrunkConfig, shape: Nhwc, seed: u64) {
     assert!(m > 0.05 && m < 1e3, "max |out| = {m}");
 }
 
+/// A bottleneck trunk of base width 8 with running-statistics BatchNorm.
+fn bottleneck(layers: [usize; 3], output_stride: usize) -> TrunkConfig {
+    TrunkConfig {
+        block: sketchgrasp_model::config::BlockKind::Bottleneck,
+        layers,
+        base_width: 8,
+        output_stride,
+        batch_norm: Default::default(),
+    }
+}
+
 #[test]
 fn resnet18_fast_matches_reference() {
     fast_matches_reference(TrunkConfig::resnet18(8), Nhwc::new(2, 40, 56, 3), 3);
@@ -84,14 +95,7 @@ fn resnet18_fast_matches_reference() {
 
 #[test]
 fn bottleneck_fast_matches_reference() {
-    let config = TrunkConfig {
-        block: sketchgrasp_model::config::BlockKind::Bottleneck,
-        layers: [2, 1, 2],
-        base_width: 8,
-        output_stride: 16,
-        batch_norm: Default::default(),
-    };
-    fast_matches_reference(config, Nhwc::new(1, 35, 50, 3), 4);
+    fast_matches_reference(bottleneck([2, 1, 2], 16), Nhwc::new(1, 35, 50, 3), 4);
 }
 
 #[test]
@@ -165,14 +169,7 @@ fn stride_8_dilates_layer3_and_keeps_the_weights() {
     );
     assert_eq!((g(2, 1).stride, g(2, 1).first_dilation), (1, 2));
     fast_matches_reference(s8, Nhwc::new(1, 48, 64, 3), 5);
-    let bottleneck = TrunkConfig {
-        block: sketchgrasp_model::config::BlockKind::Bottleneck,
-        layers: [1, 1, 2],
-        base_width: 8,
-        output_stride: 8,
-        batch_norm: Default::default(),
-    };
-    fast_matches_reference(bottleneck, Nhwc::new(1, 35, 50, 3), 6);
+    fast_matches_reference(bottleneck([1, 1, 2], 8), Nhwc::new(1, 35, 50, 3), 6);
 }
 
 #[test]
@@ -212,14 +209,11 @@ fn image_statistics_batch_norm_fast_matches_reference() {
         ..TrunkConfig::resnet18(8)
     };
     fast_matches_reference(image_stats(s8), Nhwc::new(2, 48, 64, 3), 7);
-    let bottleneck = TrunkConfig {
-        block: sketchgrasp_model::config::BlockKind::Bottleneck,
-        layers: [1, 1, 2],
-        base_width: 8,
-        output_stride: 16,
-        batch_norm: BatchNormStats::Image,
-    };
-    fast_matches_reference(bottleneck, Nhwc::new(1, 35, 50, 3), 8);
+    fast_matches_reference(
+        image_stats(bottleneck([1, 1, 2], 16)),
+        Nhwc::new(1, 35, 50, 3),
+        8,
+    );
 }
 
 #[test]

@@ -2,7 +2,14 @@
 
 use sketchgrasp_model::{average, save_safetensors, NamedTensor, Weights, WeightsError};
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// A fresh temp dir and the path of `name` inside it (the dir lives as long as the guard).
+fn scratch(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(name);
+    (dir, path)
+}
 
 /// Writes raw safetensors (any dtype) with the crate's own serialiser.
 fn write_raw(path: &Path, tensors: &[(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)]) {
@@ -20,8 +27,7 @@ fn write_raw(path: &Path, tensors: &[(&str, safetensors::Dtype, Vec<usize>, Vec<
 
 #[test]
 fn f32_round_trip_take_and_finish() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("w.safetensors");
+    let (_dir, path) = scratch("w.safetensors");
     let a: Vec<f32> = (0..6).map(|i| i as f32 * 0.5 - 1.0).collect();
     save_safetensors(
         &path,
@@ -44,8 +50,7 @@ fn f32_round_trip_take_and_finish() {
 
 #[test]
 fn f16_and_bf16_convert_to_f32() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("h.safetensors");
+    let (_dir, path) = scratch("h.safetensors");
     let vals = [0.0f32, 1.0, -2.5, 65504.0, 0.333_251_95];
     let f16: Vec<u8> = vals
         .iter()
@@ -73,8 +78,7 @@ fn f16_and_bf16_convert_to_f32() {
 
 #[test]
 fn missing_tensor_is_named() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("w.safetensors");
+    let (_dir, path) = scratch("w.safetensors");
     save_safetensors(&path, &[("x", &[1], &[1.0])]).unwrap();
     let mut w = Weights::load(&path).unwrap();
     let e = w.take("layer1.0.conv1.weight", &[1]).unwrap_err();
@@ -84,8 +88,7 @@ fn missing_tensor_is_named() {
 
 #[test]
 fn a_nan_or_infinite_weight_is_refused_by_name() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("w.safetensors");
+    let (_dir, path) = scratch("w.safetensors");
     save_safetensors(
         &path,
         &[
@@ -106,8 +109,7 @@ fn a_nan_or_infinite_weight_is_refused_by_name() {
 
 #[test]
 fn wrong_shape_is_named_with_both_shapes() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("w.safetensors");
+    let (_dir, path) = scratch("w.safetensors");
     save_safetensors(&path, &[("conv1.weight", &[2, 3], &[0.0; 6])]).unwrap();
     let mut w = Weights::load(&path).unwrap();
     let e = w.take("conv1.weight", &[3, 2]).unwrap_err();
@@ -120,8 +122,7 @@ fn wrong_shape_is_named_with_both_shapes() {
 
 #[test]
 fn integer_dtype_is_rejected_by_name() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("i.safetensors");
+    let (dir, path) = scratch("i.safetensors");
     write_raw(
         &path,
         &[
@@ -162,8 +163,7 @@ fn integer_dtype_is_rejected_by_name() {
 
 #[test]
 fn truncated_and_garbage_files_are_errors() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("w.safetensors");
+    let (dir, path) = scratch("w.safetensors");
     save_safetensors(&path, &[("a", &[64], &[1.0; 64]), ("b", &[4], &[2.0; 4])]).unwrap();
     let bytes = std::fs::read(&path).unwrap();
     for cut in [0, 4, 8, 20, bytes.len() / 2, bytes.len() - 1] {

@@ -33,10 +33,46 @@ pub struct Collector {
     thread: std::thread::JoinHandle<Result<Collected, String>>,
 }
 
+/// Tracing in alternate windows, to measure what it costs within one run: windows of `period`
+/// from `anchor_ns` (CLOCK_MONOTONIC); even windows sample `/proc`, odd ones do not.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Duty {
+    pub anchor_ns: u64,
+    pub period: Duration,
+}
+
+impl Duty {
+    /// Whether `t_ns` lies in a traced window (`None` before the anchor).
+    pub fn traced_at(&self, t_ns: u64) -> Option<bool> {
+        let since = t_ns.checked_sub(self.anchor_ns)?;
+        Some((since / self.period.as_nanos().max(1) as u64).is_multiple_of(2))
+    }
+
+    /// Whether `from..=to` lies wholly in a traced window (`Some(true)`), wholly in an untraced
+    /// one (`Some(false)`), or spans a switch (`None`).
+    pub fn traced_span(&self, from_ns: u64, to_ns: u64) -> Option<bool> {
+        let p = self.period.as_nanos().max(1) as u64;
+        let window = |t: u64| t.checked_sub(self.anchor_ns).map(|s| s / p);
+        match (window(from_ns), window(to_ns)) {
+            (Some(a), Some(b)) if a == b => self.traced_at(from_ns),
+            _ => None,
+        }
+    }
+}
+
 impl Collector {
     /// Starts collecting for the run under `prefix`. With `outcomes`, the outcome subscriber
     /// exists when this returns (start it before the graph, so no frame is missed).
     pub fn start(prefix: &str, outcomes: bool) -> Result<Self, String> {
+        Self::start_with_duty(prefix, outcomes, None)
+    }
+
+    /// [`Collector::start`], sampling `/proc` only in the traced windows of `duty` when given.
+    pub fn start_with_duty(
+        prefix: &str,
+        outcomes: bool,
+        duty: Option<Duty>,
+    ) -> Result<Self, String> {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let run = prefix.to_string();
@@ -78,6 +114,7 @@ impl Collector {
             rt.run(&attachments, Some(SAMPLE_EVERY), |wake| {
                 match wake {
                     Wake::Input(_) => drain(&mut got),
+                    Wake::Tick if duty.is_some_and(|d| d.traced_at(now_ns()) != Some(true)) => {}
                     Wake::Tick => {
                         let t0 = now_ns();
                         let s = sampler.sample(&run);
@@ -127,5 +164,32 @@ impl Collector {
         self.thread
             .join()
             .map_err(|_| "the tracer thread panicked".to_string())?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn duty_windows_alternate_from_the_anchor_and_a_span_across_a_switch_is_neither() {
+        let d = Duty {
+            anchor_ns: 1_000,
+            period: Duration::from_nanos(100),
+        };
+        assert_eq!(d.traced_at(999), None);
+        assert_eq!(d.traced_at(1_000), Some(true));
+        assert_eq!(d.traced_at(1_099), Some(true));
+        assert_eq!(d.traced_at(1_100), Some(false));
+        assert_eq!(d.traced_at(1_250), Some(true));
+        assert_eq!(d.traced_span(1_010, 1_090), Some(true));
+        assert_eq!(d.traced_span(1_110, 1_190), Some(false));
+        assert_eq!(d.traced_span(1_090, 1_110), None);
+        assert_eq!(
+            d.traced_span(1_010, 1_210),
+            None,
+            "two windows apart, same parity"
+        );
+        assert_eq!(d.traced_span(900, 1_010), None);
     }
 }

@@ -19,7 +19,7 @@ pub mod png;
 pub mod procs;
 pub mod timeline;
 
-pub use collect::{Collected, Collector};
+pub use collect::{Collected, Collector, Duty};
 pub use timeline::Timeline;
 
 /// Writes the Chrome trace of `c` to `path`; returns the timeline for a summary.

@@ -6,8 +6,7 @@
 use sketchgrasp_ipc_types as ipc;
 
 use crate::model::{
-    CameraFrame, Detections, FrameMeta, Grasp, GraspCommand, GraspOutcome, Header, Intrinsics,
-    SketchQuery, StageStamp, TensorMeta,
+    CameraFrame, Detections, Grasp, GraspCommand, GraspOutcome, Header, SketchQuery, StageStamp,
 };
 
 /// A recorded value that does not fit the shared-memory contract.
@@ -26,30 +25,7 @@ pub enum ConvertError {
     Frame { seq: u64, what: String },
 }
 
-fn grasp_from_ipc(g: &ipc::GraspRect) -> Grasp {
-    Grasp {
-        x: g.x,
-        y: g.y,
-        w: g.w,
-        h: g.h,
-        theta_deg: g.theta_deg,
-        score: g.score,
-    }
-}
-
-fn grasp_to_ipc(g: &Grasp) -> ipc::GraspRect {
-    ipc::GraspRect {
-        x: g.x,
-        y: g.y,
-        w: g.w,
-        h: g.h,
-        theta_deg: g.theta_deg,
-        score: g.score,
-    }
-}
-
 pub fn header_from_ipc(h: &ipc::Header) -> Header {
-    let f = &h.frame;
     Header {
         seq: h.seq,
         query_id: h.query_id,
@@ -66,27 +42,8 @@ pub fn header_from_ipc(h: &ipc::Header) -> Header {
                 }
             })
             .collect(),
-        frame: FrameMeta {
-            width: f.width,
-            height: f.height,
-            intrinsics: Intrinsics {
-                fx: f.intrinsics.fx,
-                fy: f.intrinsics.fy,
-                cx: f.intrinsics.cx,
-                cy: f.intrinsics.cy,
-            },
-            source: f.source,
-            has_depth: f.has_depth,
-            scene_seed: f.scene_seed,
-            scene_width: f.scene_width,
-            scene_height: f.scene_height,
-        },
-        tensor: TensorMeta {
-            height: h.tensor.height,
-            width: h.tensor.width,
-            channels: h.tensor.channels,
-            stride: h.tensor.stride,
-        },
+        frame: h.frame,
+        tensor: h.tensor,
         category: h.category.as_str().to_string(),
     }
 }
@@ -112,28 +69,8 @@ pub fn header_to_ipc(h: &Header) -> Result<ipc::Header, ConvertError> {
             published_ns: st.published_ns,
         };
     }
-    let f = &h.frame;
-    out.frame = ipc::FrameMeta {
-        width: f.width,
-        height: f.height,
-        intrinsics: ipc::Intrinsics {
-            fx: f.intrinsics.fx,
-            fy: f.intrinsics.fy,
-            cx: f.intrinsics.cx,
-            cy: f.intrinsics.cy,
-        },
-        source: f.source,
-        has_depth: f.has_depth,
-        scene_seed: f.scene_seed,
-        scene_width: f.scene_width,
-        scene_height: f.scene_height,
-    };
-    out.tensor = ipc::TensorMeta {
-        height: h.tensor.height,
-        width: h.tensor.width,
-        channels: h.tensor.channels,
-        stride: h.tensor.stride,
-    };
+    out.frame = h.frame;
+    out.tensor = h.tensor;
     out.category = ipc::Category::new(&h.category).ok_or_else(|| ConvertError::Category {
         seq: h.seq,
         category: h.category.clone(),
@@ -247,7 +184,7 @@ pub fn query_to_ipc(q: &SketchQuery) -> Result<(ipc::Header, ipc::SketchQuery), 
 pub fn detections_from_ipc(h: &ipc::Header, d: &ipc::GraspDetections) -> Detections {
     Detections {
         header: header_from_ipc(h),
-        grasps: d.as_slice().iter().map(grasp_from_ipc).collect(),
+        grasps: d.as_slice().iter().map(|&g| Grasp::from(g)).collect(),
     }
 }
 
@@ -257,7 +194,7 @@ pub fn detections_to_ipc(
     let mut out = ipc::GraspDetections::default();
     let n = d.grasps.len().min(ipc::MAX_DETECTIONS);
     for (o, g) in out.grasps.iter_mut().zip(&d.grasps) {
-        *o = grasp_to_ipc(g);
+        *o = (*g).into();
     }
     out.count = n as u32;
     Ok((header_to_ipc(&d.header)?, out))
@@ -272,7 +209,7 @@ pub fn command_from_ipc(h: &ipc::Header, c: &ipc::GraspCommand) -> GraspCommand 
         pre_grasp_base_m: c.pre_grasp_base_m,
         approach_base: c.approach_base,
         width_m: c.width_m,
-        grasp: grasp_from_ipc(&c.grasp),
+        grasp: c.grasp.into(),
     }
 }
 
@@ -280,7 +217,7 @@ pub fn outcome_from_ipc(h: &ipc::Header, o: &ipc::GraspOutcome) -> GraspOutcome 
     GraspOutcome {
         header: header_from_ipc(h),
         status: o.status,
-        grasp: (o.has_grasp != 0).then(|| grasp_from_ipc(&o.grasp)),
+        grasp: (o.has_grasp != 0).then(|| o.grasp.into()),
         width_m: o.width_m,
         grasped_category: o.grasped_category.as_str().to_string(),
     }

@@ -1,10 +1,15 @@
 //! The recorded streams as plain Rust values, independent of shared memory.
 //!
-//! These mirror the `ipc-types` payloads field for field (the recorder converts at its edge), so this
-//! crate can write, read and check recordings without linking iceoryx2. Times are nanoseconds: the
-//! capture time on the Unix epoch (what Foxglove shows), the per-stage stamps on one monotonic clock.
+//! Owned values (`Vec`, `String`) where the `ipc-types` payloads have fixed capacity; the recorder
+//! converts at its edge (`convert`). The fixed-size parts (frame metadata, tensor shape, the grasp)
+//! are the same types as in shared memory. Times are nanoseconds: the capture time on the Unix
+//! epoch (what Foxglove shows), the per-stage stamps on one monotonic clock.
 
 use serde::{Deserialize, Serialize};
+
+/// What the camera saw, a tensor's shape and the camera's intrinsics: the shared-memory types
+/// themselves (plain `Copy` values that serialise as they are).
+pub use sketchgrasp_ipc_types::{FrameMeta, Intrinsics, TensorMeta};
 
 /// The header every message carries (DESIGN §2, `ipc_types::Header` field for field): which frame
 /// and query it belongs to, when the frame was captured, one stamp triple per stage, what the camera
@@ -32,37 +37,6 @@ pub struct StageStamp {
     pub published_ns: u64,
 }
 
-/// What the camera saw (`ipc_types::FrameMeta`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct FrameMeta {
-    pub width: u32,
-    pub height: u32,
-    pub intrinsics: Intrinsics,
-    pub source: u32,
-    pub has_depth: u32,
-    pub scene_seed: u64,
-    pub scene_width: u32,
-    pub scene_height: u32,
-}
-
-/// Shape of an f32 tensor payload (`ipc_types::TensorMeta`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct TensorMeta {
-    pub height: u32,
-    pub width: u32,
-    pub channels: u32,
-    pub stride: u32,
-}
-
-/// Pinhole intrinsics of the colour camera, in pixels; depth is registered to colour.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Intrinsics {
-    pub fx: f32,
-    pub fy: f32,
-    pub cx: f32,
-    pub cy: f32,
-}
-
 /// One RGB-D frame as the camera publishes it: row-major, RGB8 colour and u16 depth in millimetres.
 /// Size and intrinsics are in `header.frame`.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -84,17 +58,9 @@ pub struct SketchQuery {
     pub word: Option<String>,
 }
 
-/// One detected grasp rectangle (the `model::grasp::Grasp` convention: centre, opening `w`, jaw
+/// One detected grasp rectangle: the one definition every crate shares (centre, opening `w`, jaw
 /// size `h`, `theta_deg ∈ [0, 180)` counter-clockwise on screen).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Grasp {
-    pub x: f32,
-    pub y: f32,
-    pub w: f32,
-    pub h: f32,
-    pub theta_deg: f32,
-    pub score: f32,
-}
+pub use sketchgrasp_grasp::Grasp;
 
 /// A planned grasp for the robot (`ipc_types::GraspCommand`): base frame, metres, quaternion xyzw.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -117,23 +83,6 @@ pub struct GraspOutcome {
     pub grasp: Option<Grasp>,
     pub width_m: f32,
     pub grasped_category: String,
-}
-
-impl Grasp {
-    /// The four corners in image pixels, in order around the rectangle.
-    pub fn corners(&self) -> [[f32; 2]; 4] {
-        let t = self.theta_deg.to_radians();
-        // Counter-clockwise on screen is -y in image coordinates.
-        let (ux, uy) = (t.cos(), -t.sin());
-        let (vx, vy) = (-uy, ux);
-        let (a, b) = (self.w / 2.0, self.h / 2.0);
-        [
-            [self.x - a * ux - b * vx, self.y - a * uy - b * vy],
-            [self.x + a * ux - b * vx, self.y + a * uy - b * vy],
-            [self.x + a * ux + b * vx, self.y + a * uy + b * vy],
-            [self.x - a * ux + b * vx, self.y - a * uy + b * vy],
-        ]
-    }
 }
 
 /// The detector's ranked top-k grasps for one frame and query.

@@ -328,6 +328,49 @@ fn ends_with_magic(file: &mut File, size: u64) -> std::io::Result<bool> {
     Ok(tail == mcap::MAGIC)
 }
 
+/// The most of a summary section read into memory (an hour's recording has well under 1 MiB).
+const MAX_SUMMARY_BYTES: u64 = 256 << 20;
+
+/// The footer's summary section, checked record by record ([`Walker::summary_fits`]) before the
+/// mcap crate reads it; the error says what does not fit.
+fn summary_fits(file: &File, size: u64) -> Result<(), String> {
+    use std::os::unix::fs::FileExt;
+    const FOOTER: u64 = 1 + 8 + 20; // opcode, length, summary start, summary offset start, CRC
+    let Some(footer_at) = size.checked_sub(8 + FOOTER).filter(|&at| at >= 8) else {
+        return Err("it is too short for a footer".into());
+    };
+    let mut footer = [0u8; FOOTER as usize];
+    file.read_exact_at(&mut footer, footer_at)
+        .map_err(|e| format!("its footer does not read: {e}"))?;
+    if footer[0] != mcap::records::op::FOOTER {
+        return Err("no footer record stands before the closing magic".into());
+    }
+    let start = u64::from_le_bytes(footer[9..17].try_into().unwrap_or_default());
+    if start == 0 {
+        return Ok(()); // no summary section
+    }
+    if start < 8 || start > footer_at {
+        return Err(format!(
+            "its footer puts the summary at byte {start}, outside the file's records"
+        ));
+    }
+    if footer_at - start > MAX_SUMMARY_BYTES {
+        return Err(format!(
+            "its summary section would be {} bytes, more than the {MAX_SUMMARY_BYTES} read",
+            footer_at - start
+        ));
+    }
+    let mut section = vec![0u8; (footer_at - start) as usize];
+    file.read_exact_at(&mut section, start)
+        .map_err(|e| format!("its summary section does not read: {e}"))?;
+    if !Walker::summary_fits(&section) {
+        return Err(format!(
+            "a record of its summary section (bytes {start}..{footer_at}) runs past its length"
+        ));
+    }
+    Ok(())
+}
+
 fn read_summary(file: &mut File, size: u64) -> mcap::McapResult<Option<mcap::Summary>> {
     let mut reader =
         SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
@@ -375,9 +418,12 @@ impl Recording {
         let mut summary_problem = None;
         if ends_with_magic(&mut file, size).map_err(io)? {
             // A summary that does not read is damage, not a reason to refuse the data.
-            match read_summary(&mut file, size) {
-                Ok(s) => summary = s,
-                Err(e) => summary_problem = Some(format!("it does not read: {e}")),
+            match summary_fits(&file, size) {
+                Err(problem) => summary_problem = Some(problem),
+                Ok(()) => match read_summary(&mut file, size) {
+                    Ok(s) => summary = s,
+                    Err(e) => summary_problem = Some(format!("it does not read: {e}")),
+                },
             }
         }
         let mut rec = Self {

@@ -135,10 +135,33 @@ impl Walker {
             }
             Some(at)
         };
+        // A string map at `at`: a u32 byte length, then key and value strings, each pair inside
+        // it (the parser allocates each string's length too).
+        let map_fits = |at: usize| -> bool {
+            let Some(end) = u32_at(at).and_then(|n| (at + 4).checked_add(n)) else {
+                return false;
+            };
+            let mut p = at + 4;
+            // The parser reads a key and then a value, so both must lie inside the map.
+            while p < end && end <= body.len() {
+                for _ in 0..2 {
+                    match u32_at(p).and_then(|n| (p + 4).checked_add(n)) {
+                        Some(next) if next <= end => p = next,
+                        _ => return false,
+                    }
+                }
+            }
+            p == end && end <= body.len()
+        };
         match opcode {
             op::SCHEMA => fields(2, 3).is_some(),
-            op::CHANNEL => fields(4, 3).is_some(),
-            // Compressed records are checked by the decompressor's sizes only.
+            op::CHANNEL => fields(4, 2).is_some_and(map_fits),
+            // The summary's records (MCAP spec): fixed fields, then the length-prefixed ones.
+            op::CHUNK_INDEX => fields(32, 1).and_then(|at| fields(at + 8, 1)).is_some(),
+            op::ATTACHMENT_INDEX => fields(40, 2).is_some(),
+            op::METADATA_INDEX => fields(16, 1).is_some(),
+            op::STATISTICS => fields(42, 1).is_some(),
+            // Compressed records are checked once decompressed (`chunk_records`).
             op::CHUNK => fields(28, 1).is_some_and(|at| {
                 at > 32 || Self::records_fit(body.get(at + 8..).unwrap_or_default())
             }),
@@ -146,8 +169,37 @@ impl Walker {
         }
     }
 
+    /// The summary section's records (between the data and the footer), each within the section,
+    /// of a kind a summary holds, and each [`Walker::lengths_fit`]: checked before the mcap
+    /// crate's summary reader parses them (a channel record there whose topic length said
+    /// 2.6 GB was allocated as said; found by fuzzing).
+    pub(crate) fn summary_fits(data: &[u8]) -> bool {
+        Self::each_record_fits(data, |opcode| {
+            matches!(
+                opcode,
+                op::SCHEMA
+                    | op::CHANNEL
+                    | op::CHUNK_INDEX
+                    | op::ATTACHMENT_INDEX
+                    | op::METADATA_INDEX
+                    | op::STATISTICS
+                    | op::SUMMARY_OFFSET
+            )
+        })
+    }
+
     /// An uncompressed chunk's records, each within the data and each [`Walker::lengths_fit`].
-    fn records_fit(mut data: &[u8]) -> bool {
+    /// A chunk holds schemas, channels and messages only (the MCAP spec); any other record there
+    /// would be parsed, and allocated, by the mcap crate unchecked.
+    fn records_fit(data: &[u8]) -> bool {
+        Self::each_record_fits(data, |opcode| {
+            matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE)
+        })
+    }
+
+    /// Every record of `data` lies within it, is of a kind `allowed` names, and
+    /// [`Walker::lengths_fit`].
+    fn each_record_fits(mut data: &[u8], allowed: impl Fn(u8) -> bool) -> bool {
         while !data.is_empty() {
             let Some(head) = data.get(..9) else {
                 return false;
@@ -156,11 +208,7 @@ impl Walker {
             let Some(body) = usize::try_from(len).ok().and_then(|l| data.get(9..9 + l)) else {
                 return false;
             };
-            // A chunk holds schemas, channels and messages only (the MCAP spec); any other
-            // record there would be parsed, and allocated, by the mcap crate unchecked.
-            if !matches!(head[0], op::SCHEMA | op::CHANNEL | op::MESSAGE)
-                || !Self::lengths_fit(head[0], body)
-            {
+            if !allowed(head[0]) || !Self::lengths_fit(head[0], body) {
                 return false;
             }
             data = &data[9 + body.len()..];
@@ -180,11 +228,58 @@ impl Walker {
             return Err("not a chunk".into());
         };
         let compression = header.compression.clone();
+        let (header, data) = match compression.as_str() {
+            "" => (header, data),
+            kind => {
+                let plain = Self::decompress(kind, &data, header.uncompressed_size)?;
+                if !Self::records_fit(&plain) {
+                    return Err(format!(
+                        "a length inside the {kind} chunk runs past its end once decompressed"
+                    ));
+                }
+                // Handed on as the uncompressed chunk it is (its CRC is still checked).
+                let header = mcap::records::ChunkHeader {
+                    compression: String::new(),
+                    compressed_size: plain.len() as u64,
+                    ..header
+                };
+                (header, std::borrow::Cow::Owned(plain))
+            }
+        };
         let records = mcap::read::ChunkReader::new(header, &data)
             .map_err(|e| e.to_string())?
             .map(|r| r.map(Record::into_owned).map_err(|e| e.to_string()))
             .collect::<Result<Vec<_>, _>>()?;
         Ok((compression, records))
+    }
+
+    /// A compressed chunk's records, decompressed here rather than by the mcap crate, which
+    /// allocates whatever size the chunk header states before it decompresses and parses the
+    /// records unchecked. At most [`MAX_RECORD`] bytes, and exactly the size the header states.
+    fn decompress(kind: &str, data: &[u8], stated: u64) -> Result<Vec<u8>, String> {
+        use std::io::Read;
+        if stated > MAX_RECORD {
+            return Err(format!(
+                "the chunk says it holds {stated} bytes uncompressed, over the {MAX_RECORD}-byte limit"
+            ));
+        }
+        let reader: Box<dyn Read + '_> = match kind {
+            "zstd" => Box::new(zstd::stream::read::Decoder::new(data).map_err(|e| e.to_string())?),
+            "lz4" => Box::new(lz4::Decoder::new(data).map_err(|e| e.to_string())?),
+            other => return Err(format!("unknown chunk compression {other:?}")),
+        };
+        let mut plain = Vec::new();
+        reader
+            .take(stated + 1)
+            .read_to_end(&mut plain)
+            .map_err(|e| format!("{kind}: {e}"))?;
+        if plain.len() as u64 != stated {
+            return Err(format!(
+                "the {kind} chunk decompresses to {} bytes, its header says {stated}",
+                plain.len()
+            ));
+        }
+        Ok(plain)
     }
 
     /// Schemas and channels into the accumulator, messages linked to their channels.

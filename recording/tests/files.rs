@@ -5,6 +5,7 @@ use sketchgrasp_recording::schemas::{self, *};
 use sketchgrasp_recording::writer::{active_path, McapWriter, Split, WriteError, WriterOptions};
 
 mod common;
+use common::frames::FrameAssembler;
 use common::*;
 
 fn count(info: &sketchgrasp_recording::reader::Info, topic: &str) -> u64 {
@@ -46,28 +47,19 @@ fn round_trip_with_summary_and_foxglove_schemas() {
 
     // Values come back exactly.
     let mut frames = 0;
-    let mut parts = std::collections::HashMap::new();
+    let mut assembler = FrameAssembler::default();
     for m in rec.messages().unwrap() {
         let m = m.unwrap();
+        if let Some(f) = assembler.push(&m.channel.topic, &m.data) {
+            assert_eq!(f, frame(frames));
+            frames += 1;
+            continue;
+        }
         match m.channel.topic.as_str() {
             TOPIC_SKETCH_QUERY => assert_eq!(decode_query(&m.data).unwrap(), query()),
             TOPIC_DETECTIONS => {
                 let d = decode_detections(&m.data).unwrap();
                 assert_eq!(d, detections(d.header.seq));
-            }
-            TOPIC_COLOR | TOPIC_DEPTH | TOPIC_CALIBRATION => {
-                parts.insert(m.channel.topic.clone(), m.data.into_owned());
-            }
-            TOPIC_FRAME_HEADER => {
-                let f = decode_frame(&FrameParts {
-                    color: &parts[TOPIC_COLOR],
-                    depth: &parts[TOPIC_DEPTH],
-                    calibration: &parts[TOPIC_CALIBRATION],
-                    header: &m.data,
-                })
-                .unwrap();
-                assert_eq!(f, frame(frames));
-                frames += 1;
             }
             _ => {}
         }
@@ -195,14 +187,7 @@ fn split_by_size_and_by_duration() {
 fn a_killed_recorder_leaves_a_file_without_summary_that_is_recovered() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.mcap");
-    let mut w = McapWriter::create(&path, WriterOptions::default()).unwrap();
-    for seq in 0..5 {
-        for part in encode_frame(&frame(seq)) {
-            w.write(&part, T0 + seq, T0 + seq).unwrap();
-        }
-    }
-    w.flush().unwrap();
-    let active = w.abandon().unwrap();
+    let active = write_killed(&path, 5);
     let rec = Recording::open(&active).unwrap();
     assert_eq!(rec.health(), &Health::NoSummary);
     assert_eq!(rec.info().message_count, 20);

@@ -138,14 +138,7 @@ fn python_mcap_reads_what_a_killed_recorder_left() {
     let Some(py) = python() else { return };
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.mcap");
-    let mut w = McapWriter::create(&path, WriterOptions::default()).unwrap();
-    for seq in 0..3 {
-        for part in encode_frame(&frame(seq)) {
-            w.write(&part, T0 + seq, T0 + seq).unwrap();
-        }
-    }
-    w.flush().unwrap();
-    let active = w.abandon().unwrap();
+    let active = write_killed(&path, 3);
     let (ok, text) = check(&py, &active, &["--expect", "/camera/frame/color=3"]);
     assert!(!ok && text.contains("no summary"), "{text}");
     let (ok, text) = check(

@@ -218,14 +218,28 @@ fn number(v: &Value, what: impl Fn() -> String) -> Result<f32, SketchError> {
     }
 }
 
-fn quickdraw_strokes(drawing: &Value) -> Result<Vec<Stroke>, SketchError> {
-    let strokes = drawing
+/// `value` as an array, each element parsed by `stroke(index, element)`; `not_array` is the error
+/// when it is not one.
+fn strokes_of(
+    value: &Value,
+    not_array: &str,
+    stroke: impl Fn(usize, &Value) -> Result<Stroke, SketchError>,
+) -> Result<Vec<Stroke>, SketchError> {
+    let strokes = value
         .as_array()
-        .ok_or_else(|| SketchError::Schema("\"drawing\" is not an array of strokes".into()))?;
+        .ok_or_else(|| SketchError::Schema(not_array.into()))?;
     strokes
         .iter()
         .enumerate()
-        .map(|(s, stroke)| {
+        .map(|(s, v)| stroke(s, v))
+        .collect()
+}
+
+fn quickdraw_strokes(drawing: &Value) -> Result<Vec<Stroke>, SketchError> {
+    strokes_of(
+        drawing,
+        "\"drawing\" is not an array of strokes",
+        |s, stroke| {
             let arrays = stroke.as_array().filter(|a| a.len() >= 2).ok_or_else(|| {
                 SketchError::Schema(format!("stroke {s} is not [[x, ..], [y, ..], ..]"))
             })?;
@@ -240,37 +254,30 @@ fn quickdraw_strokes(drawing: &Value) -> Result<Vec<Stroke>, SketchError> {
                     .collect()
             };
             Stroke::from_xy(&axis(0, "x")?, &axis(1, "y")?, s)
-        })
-        .collect()
+        },
+    )
 }
 
 fn point_strokes(strokes: &Value) -> Result<Vec<Stroke>, SketchError> {
-    let strokes = strokes
-        .as_array()
-        .ok_or_else(|| SketchError::Schema("\"strokes\" is not an array".into()))?;
-    strokes
-        .iter()
-        .enumerate()
-        .map(|(s, stroke)| {
-            let points = stroke.as_array().ok_or_else(|| {
-                SketchError::Schema(format!("stroke {s} is not an array of [x, y] points"))
-            })?;
-            let points = points
-                .iter()
-                .enumerate()
-                .map(|(p, point)| match point.as_array() {
-                    Some(xy) if xy.len() >= 2 => Ok([
-                        number(&xy[0], || format!("stroke {s}, point {p}: x"))?,
-                        number(&xy[1], || format!("stroke {s}, point {p}: y"))?,
-                    ]),
-                    _ => Err(SketchError::Schema(format!(
-                        "stroke {s}, point {p} is not [x, y]"
-                    ))),
-                })
-                .collect::<Result<_, _>>()?;
-            Ok(Stroke::new(points))
-        })
-        .collect()
+    strokes_of(strokes, "\"strokes\" is not an array", |s, stroke| {
+        let points = stroke.as_array().ok_or_else(|| {
+            SketchError::Schema(format!("stroke {s} is not an array of [x, y] points"))
+        })?;
+        let points = points
+            .iter()
+            .enumerate()
+            .map(|(p, point)| match point.as_array() {
+                Some(xy) if xy.len() >= 2 => Ok([
+                    number(&xy[0], || format!("stroke {s}, point {p}: x"))?,
+                    number(&xy[1], || format!("stroke {s}, point {p}: y"))?,
+                ]),
+                _ => Err(SketchError::Schema(format!(
+                    "stroke {s}, point {p} is not [x, y]"
+                ))),
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Stroke::new(points))
+    })
 }
 
 /// Parses QuickDraw `.bin` bytes. A record that parses but fails validation is skipped; a cut in
@@ -399,51 +406,43 @@ fn json_number(v: f32) -> Value {
 
 /// One QuickDraw ndjson line (simplified layout: x and y arrays, no times), without a newline.
 pub fn to_quickdraw_ndjson(sketch: &Sketch) -> String {
-    let drawing: Vec<Value> = sketch
-        .strokes
-        .iter()
-        .map(|s| {
-            Value::Array(
-                (0..2)
-                    .map(|axis| {
-                        Value::Array(s.points.iter().map(|p| json_number(p[axis])).collect())
-                    })
-                    .collect(),
-            )
-        })
-        .collect();
-    let mut obj = serde_json::Map::new();
-    if let Some(word) = &sketch.word {
-        obj.insert("word".into(), Value::from(word.clone()));
-    }
-    if let Some(key) = &sketch.key {
-        obj.insert("key_id".into(), Value::from(key.clone()));
-    }
-    obj.insert("drawing".into(), Value::Array(drawing));
-    Value::Object(obj).to_string()
+    json_line(sketch, "key_id", "drawing", |s| {
+        Value::Array(
+            (0..2)
+                .map(|axis| Value::Array(s.points.iter().map(|p| json_number(p[axis])).collect()))
+                .collect(),
+        )
+    })
 }
 
 /// One stroke-JSON object, without a newline.
 pub fn to_stroke_json(sketch: &Sketch) -> String {
-    let strokes: Vec<Value> = sketch
-        .strokes
-        .iter()
-        .map(|s| {
-            Value::Array(
-                s.points
-                    .iter()
-                    .map(|p| Value::Array(vec![json_number(p[0]), json_number(p[1])]))
-                    .collect(),
-            )
-        })
-        .collect();
+    json_line(sketch, "key", "strokes", |s| {
+        Value::Array(
+            s.points
+                .iter()
+                .map(|p| Value::Array(vec![json_number(p[0]), json_number(p[1])]))
+                .collect(),
+        )
+    })
+}
+
+/// The JSON object both text formats write: `word`, the key under `key_field`, and each stroke
+/// (as `stroke` lays it out) in an array under `strokes_field`.
+fn json_line(
+    sketch: &Sketch,
+    key_field: &str,
+    strokes_field: &str,
+    stroke: impl Fn(&Stroke) -> Value,
+) -> String {
+    let strokes: Vec<Value> = sketch.strokes.iter().map(stroke).collect();
     let mut obj = serde_json::Map::new();
     if let Some(word) = &sketch.word {
         obj.insert("word".into(), Value::from(word.clone()));
     }
     if let Some(key) = &sketch.key {
-        obj.insert("key".into(), Value::from(key.clone()));
+        obj.insert(key_field.into(), Value::from(key.clone()));
     }
-    obj.insert("strokes".into(), Value::Array(strokes));
+    obj.insert(strokes_field.into(), Value::Array(strokes));
     Value::Object(obj).to_string()
 }

@@ -655,27 +655,17 @@ mod tests {
         };
         let err = load(&|t| t.retain(|x| x.name != "sketch.conv2.lin.bias")).unwrap_err();
         assert!(err.to_string().contains("sketch.conv2.lin.bias"), "{err}");
-        let err = load(&|t| {
-            let x = t
-                .iter_mut()
-                .find(|x| x.name == "sketch.proj.weight")
-                .unwrap();
-            x.shape = vec![32, 16];
-        })
-        .unwrap_err();
+        // The one tensor `name` edited.
+        let load_edited = |name: &str, edit: &dyn Fn(&mut NamedTensor)| {
+            load(&|t| edit(t.iter_mut().find(|x| x.name == name).unwrap()))
+        };
+        let err = load_edited("sketch.proj.weight", &|x| x.shape = vec![32, 16]).unwrap_err();
         assert!(
             matches!(err, WeightsError::Shape { ref name, .. } if name == "sketch.proj.weight")
         );
         let err = load(&|t| t[0].data[3] = f32::NAN).unwrap_err();
         assert!(err.to_string().contains("sketch.conv0.lin.weight"), "{err}");
-        let err = load(&|t| {
-            let x = t
-                .iter_mut()
-                .find(|x| x.name == "sketch.bn.running_var")
-                .unwrap();
-            x.data[2] = -1.0;
-        })
-        .unwrap_err();
+        let err = load_edited("sketch.bn.running_var", &|x| x.data[2] = -1.0).unwrap_err();
         assert!(err.to_string().contains("running_var"), "{err}");
 
         let enc = GraphSketchEncoder::random(&cfg, 16, 0);

@@ -43,20 +43,33 @@ fn coverage(d: f32, width: f32) -> f32 {
 /// Ink coverage in [0, 1], `size × size`, row-major (row 0 at the top).
 pub fn rasterize(graph: &StrokeGraph, size: usize, width: f32) -> Vec<f32> {
     let mut img = vec![0.0f32; size * size];
-    let reach = width * 0.5 + 0.5;
     for (a, b) in segments(graph, size, width) {
-        let lo = |v: f32| ((v - reach - 0.5).floor().max(0.0) as usize).min(size);
-        let hi = |v: f32| ((v + reach + 0.5).ceil().max(0.0) as usize).min(size);
-        for row in lo(a[1].min(b[1]))..hi(a[1].max(b[1])) {
-            for col in lo(a[0].min(b[0]))..hi(a[0].max(b[0])) {
-                let q = [col as f32 + 0.5, row as f32 + 0.5];
-                let c = coverage(point_segment_distance(q, a, b), width);
-                let px = &mut img[row * size + col];
-                *px = px.max(c);
-            }
-        }
+        for_each_covered(a, b, width, size, |i, c| img[i] = img[i].max(c));
     }
     img
+}
+
+/// Calls `f(row · size + col, coverage)` for every pixel of the `size × size` grid within reach of
+/// the segment `a`–`b` (its bounding box grown by the soft edge), row by row.
+fn for_each_covered(
+    a: [f32; 2],
+    b: [f32; 2],
+    width: f32,
+    size: usize,
+    mut f: impl FnMut(usize, f32),
+) {
+    let reach = width * 0.5 + 0.5;
+    let lo = |v: f32| ((v - reach - 0.5).floor().max(0.0) as usize).min(size);
+    let hi = |v: f32| ((v + reach + 0.5).ceil().max(0.0) as usize).min(size);
+    for row in lo(a[1].min(b[1]))..hi(a[1].max(b[1])) {
+        for col in lo(a[0].min(b[0]))..hi(a[0].max(b[0])) {
+            let q = [col as f32 + 0.5, row as f32 + 0.5];
+            f(
+                row * size + col,
+                coverage(point_segment_distance(q, a, b), width),
+            );
+        }
+    }
 }
 
 /// Every pixel against every segment: the reference for [`rasterize`].
@@ -106,20 +119,12 @@ impl Canvas {
 
     /// Blends one anti-aliased segment (pixel coordinates) in `colour`.
     pub fn segment(&mut self, a: [f32; 2], b: [f32; 2], width: f32, colour: [f32; 3]) {
-        let size = self.size;
-        let reach = width * 0.5 + 0.5;
-        let lo = |v: f32| ((v - reach - 0.5).floor().max(0.0) as usize).min(size);
-        let hi = |v: f32| ((v + reach + 0.5).ceil().max(0.0) as usize).min(size);
-        for row in lo(a[1].min(b[1]))..hi(a[1].max(b[1])) {
-            for col in lo(a[0].min(b[0]))..hi(a[0].max(b[0])) {
-                let q = [col as f32 + 0.5, row as f32 + 0.5];
-                let alpha = coverage(point_segment_distance(q, a, b), width);
-                let px = &mut self.rgb[row * size + col];
-                for k in 0..3 {
-                    px[k] = px[k] * (1.0 - alpha) + colour[k] * alpha;
-                }
+        for_each_covered(a, b, width, self.size, |i, alpha| {
+            let px = &mut self.rgb[i];
+            for k in 0..3 {
+                px[k] = px[k] * (1.0 - alpha) + colour[k] * alpha;
             }
-        }
+        });
     }
 
     /// Writes the canvas as an 8-bit RGB PNG.

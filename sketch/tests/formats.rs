@@ -139,24 +139,20 @@ fn bad_values_are_named() {
             axis: "x"
         })
     );
-    assert!(matches!(
-        one_line(&d("[[[1, 2], [3, -5e7]]]"), Format::QuickDrawRaw),
-        Err(SketchError::OutOfRange {
-            stroke: 0,
-            point: 1,
-            axis: "y",
-            ..
-        })
-    ));
-    assert!(matches!(
-        one_line(&d("[[[1, 300], [3, 4]]]"), Format::QuickDrawSimplified),
-        Err(SketchError::OutOfRange {
-            stroke: 0,
-            point: 1,
-            axis: "x",
-            ..
-        })
-    ));
+    for (drawing, format, named) in [
+        ("[[[1, 2], [3, -5e7]]]", Format::QuickDrawRaw, "y"),
+        ("[[[1, 300], [3, 4]]]", Format::QuickDrawSimplified, "x"),
+    ] {
+        assert!(matches!(
+            one_line(&d(drawing), format),
+            Err(SketchError::OutOfRange {
+                stroke: 0,
+                point: 1,
+                axis,
+                ..
+            }) if axis == named
+        ));
+    }
     assert_eq!(
         one_line(&d("[[[7], [9]]]"), Format::Auto),
         Err(SketchError::SinglePoint)

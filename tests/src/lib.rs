@@ -9,7 +9,7 @@ use std::io::BufRead;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use sketchgrasp_ipc_types::{GraspOutcome, Header};
 use sketchgrasp_service_runtime::{Flow, Input, Runtime, Wake};
@@ -28,14 +28,69 @@ pub fn model_args() -> Vec<String> {
 pub const WIDTH: u32 = 160;
 pub const HEIGHT: u32 = 128;
 
+pub mod recv;
+
 /// Forwards every line of `r` (echoed to stderr, so a failing test shows it) into `tx`.
-fn forward_lines(r: impl std::io::Read + Send + 'static, tx: Sender<String>) {
+pub fn forward_lines(r: impl std::io::Read + Send + 'static, tx: Sender<String>) {
+    forward_picked(r, tx, |line| Some(line.to_string()));
+}
+
+/// Echoes every line of `r` to stderr and sends what `pick` makes of it, where it makes one.
+pub fn forward_picked<T: Send + 'static>(
+    r: impl std::io::Read + Send + 'static,
+    tx: Sender<T>,
+    pick: impl Fn(&str) -> Option<T> + Send + 'static,
+) {
     std::thread::spawn(move || {
         for line in std::io::BufReader::new(r).lines().map_while(Result::ok) {
             eprintln!("{line}");
-            let _ = tx.send(line);
+            if let Some(item) = pick(&line) {
+                let _ = tx.send(item);
+            }
         }
     });
+}
+
+/// A child process, SIGKILLed and reaped when this is dropped unless taken out first (a test
+/// that panics leaves nothing running).
+pub struct ChildGuard(pub Option<Child>);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// SIGKILLs a process that is still running `timeout` after [`Watchdog::arm`], unless disarmed
+/// first.
+pub struct Watchdog {
+    done: Sender<()>,
+    guard: std::thread::JoinHandle<bool>,
+}
+
+impl Watchdog {
+    pub fn arm(pid: u32, timeout: Duration) -> Self {
+        let (done, wait) = mpsc::channel::<()>();
+        let guard = std::thread::spawn(move || {
+            let fired = wait.recv_timeout(timeout) == Err(RecvTimeoutError::Timeout);
+            if fired {
+                // SAFETY: kill(2) takes no pointers; `pid` is a process the test spawned and is
+                // still waiting on (the watchdog is disarmed as soon as that wait returns).
+                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            }
+            fired
+        });
+        Watchdog { done, guard }
+    }
+
+    /// Stops the watchdog; whether it had fired (and killed the process).
+    pub fn disarm(self) -> bool {
+        drop(self.done);
+        self.guard.join().unwrap_or(true)
+    }
 }
 
 /// Services spawned directly by the test, one process each; stderr lines go to one channel.
@@ -210,13 +265,29 @@ pub fn pipeline_graph_with(
     out
 }
 
+/// Writes [`pipeline_graph_with`] as `DIR/graph.toml` and runs the launcher on it.
+pub fn launch_pipeline(
+    node: &str,
+    dir: &Path,
+    prefix: &str,
+    sketch_source_args: &[&str],
+    clean_stale_shm: bool,
+    source_restarts: bool,
+) -> Launched {
+    let source: Vec<String> = sketch_source_args.iter().map(|a| a.to_string()).collect();
+    let file = dir.join("graph.toml");
+    let graph = pipeline_graph_with(node, prefix, &source, clean_stale_shm, source_restarts);
+    std::fs::write(&file, graph).expect("write the graph file");
+    Launched::start(node, &file)
+}
+
 /// The launcher (`sketchgrasp-e2e-node launch FILE`, the same code path as
 /// `sketchgrasp launch FILE`) in its own process, so that SIGINT reaches it and not the test.
 /// Its stderr (lifecycle events `[launch] ...` and the nodes' `[node] ...` lines) goes to
 /// [`Launched::lines`]. Dropping it SIGKILLs the launcher; its nodes die with it
 /// (`PR_SET_PDEATHSIG`).
 pub struct Launched {
-    child: Option<Child>,
+    child: ChildGuard,
     /// Every line the launcher printed (stdout and stderr).
     pub lines: Receiver<String>,
     /// Every line consumed so far by the `wait_*` methods, for failure messages and checks.
@@ -237,31 +308,22 @@ impl Launched {
         forward_lines(child.stdout.take().expect("piped"), tx.clone());
         forward_lines(child.stderr.take().expect("piped"), tx);
         Launched {
-            child: Some(child),
+            child: ChildGuard(Some(child)),
             lines,
             log: vec![],
         }
     }
 
     pub fn pid(&self) -> u32 {
-        self.child.as_ref().expect("running").id()
+        self.child.0.as_ref().expect("running").id()
     }
 
     /// Waits for a line for which `pred` holds and returns it; panics after `timeout`.
     pub fn wait_line(&mut self, timeout: Duration, mut pred: impl FnMut(&str) -> bool) -> String {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(line) => {
-                    self.log.push(line.clone());
-                    if pred(&line) {
-                        return line;
-                    }
-                }
-                Err(RecvTimeoutError::Timeout) => panic!("watchdog: no such line in {timeout:?}"),
-                Err(RecvTimeoutError::Disconnected) => panic!("the launcher's output ended"),
-            }
+        match recv::recv_until(&self.lines, &mut self.log, timeout, |l| pred(l)) {
+            Ok(line) => line,
+            Err(RecvTimeoutError::Timeout) => panic!("watchdog: no such line in {timeout:?}"),
+            Err(RecvTimeoutError::Disconnected) => panic!("the launcher's output ended"),
         }
     }
 
@@ -284,22 +346,12 @@ impl Launched {
     /// SIGINT to the launcher (as Ctrl-C would), then waits for it to exit; SIGKILLs it when
     /// it takes longer than `timeout`.
     pub fn interrupt(&mut self, timeout: Duration) -> ExitStatus {
-        let mut child = self.child.take().expect("running");
-        let pid = child.id() as i32;
+        let mut child = self.child.0.take().expect("running");
         // SAFETY: kill(2) with a pid we spawned and have not waited on yet.
-        unsafe { libc::kill(pid, libc::SIGINT) };
-        let (done, watchdog) = mpsc::channel::<()>();
-        let guard = std::thread::spawn(move || {
-            if watchdog.recv_timeout(timeout) == Err(RecvTimeoutError::Timeout) {
-                // SAFETY: as above; the parent has not reaped it, so the pid is still ours.
-                unsafe { libc::kill(pid, libc::SIGKILL) };
-                return true;
-            }
-            false
-        });
+        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+        let watchdog = Watchdog::arm(child.id(), timeout);
         let status = child.wait().expect("wait for the launcher");
-        let _ = done.send(());
-        let killed = guard.join().unwrap_or(true);
+        let killed = watchdog.disarm();
         assert!(
             !killed,
             "watchdog: the launcher did not exit within {timeout:?} of SIGINT"
@@ -312,15 +364,6 @@ impl Launched {
     fn drain_until_closed(&mut self) {
         while let Ok(line) = self.lines.recv_timeout(Duration::from_secs(5)) {
             self.log.push(line);
-        }
-    }
-}
-
-impl Drop for Launched {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
         }
     }
 }

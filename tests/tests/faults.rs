@@ -9,7 +9,7 @@
 
 use std::time::{Duration, Instant};
 
-use sketchgrasp_e2e::{pipeline_graph_with, Launched, Scratch, Services};
+use sketchgrasp_e2e::{launch_pipeline, Launched, Scratch, Services};
 use sketchgrasp_ipc_types::{names, GraspOutcome};
 use sketchgrasp_service_runtime::{
     remove_run_leftovers, run_leftovers, Flow, Input, Runtime, Wake,
@@ -151,16 +151,8 @@ fn every_stage_killed_or_stopped_recovers_at_once_and_nothing_is_left_behind() {
     assert!(!run_leftovers(&prefix).is_empty());
 
     // The default 5 s frame timeout: recovery must not depend on it.
-    let source: Vec<String> = ["--sketch", "builtin:banana", "--lockstep"]
-        .map(String::from)
-        .to_vec();
-    let file = dir.0.join("graph.toml");
-    std::fs::write(
-        &file,
-        pipeline_graph_with(NODE, &prefix, &source, true, true),
-    )
-    .unwrap();
-    let launched = Launched::start(NODE, &file);
+    let source = ["--sketch", "builtin:banana", "--lockstep"];
+    let launched = launch_pipeline(NODE, &dir.0, &prefix, &source, true, true);
     // After the launcher's start, so that it meets the crashed run's leftovers first.
     let rt = Runtime::new(&prefix, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();

@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use sketchgrasp_e2e::{pipeline_graph, wait_outcomes, Launched, Scratch};
+use sketchgrasp_e2e::{launch_pipeline, wait_outcomes, Scratch};
 use sketchgrasp_ipc_types::{names, GraspOutcome};
 use sketchgrasp_service_runtime::{remove_run_leftovers, run_leftovers, Runtime};
 
@@ -35,7 +35,7 @@ fn overwriting_the_watched_sketch_switches_the_query_while_running() {
     std::fs::write(&target, sketch("banana", 24, 100.0, 30.0)).unwrap();
     let rt = Runtime::new(&prefix, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
-    let source: Vec<String> = [
+    let source = [
         "--watch",
         target.to_str().unwrap(),
         "--watch-interval-ms",
@@ -43,39 +43,30 @@ fn overwriting_the_watched_sketch_switches_the_query_while_running() {
         "--lockstep",
         "--frame-timeout-ms",
         "2000",
-    ]
-    .map(String::from)
-    .to_vec();
-    let file = dir.0.join("graph.toml");
-    std::fs::write(&file, pipeline_graph(NODE, &prefix, &source, true)).unwrap();
-    let mut launched = Launched::start(NODE, &file);
+    ];
+    let mut launched = launch_pipeline(NODE, &dir.0, &prefix, &source, true, false);
+    // The next two outcomes are for query 1, the banana.
+    let next_two_are_banana = |what: &str| {
+        let mut got = Vec::new();
+        wait_outcomes(&rt, &outcomes, WATCHDOG, |h| {
+            got.push((h.category.as_str().to_string(), h.query_id));
+            got.len() >= 2
+        })
+        .unwrap();
+        assert!(
+            got.iter().all(|f| *f == ("banana".to_string(), 1)),
+            "{what}: {got:?}"
+        );
+    };
 
-    let mut first = Vec::new();
-    wait_outcomes(&rt, &outcomes, WATCHDOG, |h| {
-        first.push((h.category.as_str().to_string(), h.query_id));
-        first.len() >= 2
-    })
-    .unwrap();
-    assert!(
-        first.iter().all(|f| *f == ("banana".to_string(), 1)),
-        "{first:?}"
-    );
+    next_two_are_banana("first");
 
     // A version that does not load: reported, and the banana query stays.
     std::fs::write(&target, "{\"word\": \"cup\", \"strokes\": 7}\n").unwrap();
     launched.wait_line(WATCHDOG, |l| {
         l.contains("[sketch-source]") && l.contains("keeping query 1 \"banana\"")
     });
-    let mut kept = Vec::new();
-    wait_outcomes(&rt, &outcomes, WATCHDOG, |h| {
-        kept.push((h.category.as_str().to_string(), h.query_id));
-        kept.len() >= 2
-    })
-    .unwrap();
-    assert!(
-        kept.iter().all(|f| *f == ("banana".to_string(), 1)),
-        "{kept:?}"
-    );
+    next_two_are_banana("kept");
 
     std::fs::write(&target, sketch("cup", 16, 40.0, 60.0)).unwrap();
     launched.wait_line(WATCHDOG, |l| {

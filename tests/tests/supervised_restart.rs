@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use sketchgrasp_e2e::{pipeline_graph, wait_outcomes, Launched, Scratch};
+use sketchgrasp_e2e::{launch_pipeline, wait_outcomes, Launched, Scratch};
 use sketchgrasp_ipc_types::{names, GraspOutcome};
 use sketchgrasp_service_runtime::{remove_run_leftovers, run_leftovers, Runtime};
 
@@ -32,22 +32,14 @@ fn kill_and_restart(tag: &str, launcher_cleans: bool) {
     let rt = Runtime::new(&prefix, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
     // A short frame timeout: the frame lost with the killed encoder is skipped quickly.
-    let source: Vec<String> = [
+    let source = [
         "--sketch",
         "builtin:banana",
         "--lockstep",
         "--frame-timeout-ms",
         "500",
-    ]
-    .map(String::from)
-    .to_vec();
-    let file = dir.0.join("graph.toml");
-    std::fs::write(
-        &file,
-        pipeline_graph(NODE, &prefix, &source, launcher_cleans),
-    )
-    .unwrap();
-    let mut launched = Launched::start(NODE, &file);
+    ];
+    let mut launched = launch_pipeline(NODE, &dir.0, &prefix, &source, launcher_cleans, false);
 
     let line = launched.wait_line(WATCHDOG, |l| {
         l.starts_with("[launch] image-encoder: started, pid")

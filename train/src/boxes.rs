@@ -120,22 +120,32 @@ pub fn argsort_desc(scores: &[f32]) -> Vec<usize> {
     idx
 }
 
-/// ROI Align (torchvision `aligned = true`) as a dense interpolation matrix: row
-/// `(r·P + py)·P + px` holds the bilinear weights, averaged over the `sampling²` samples of that
-/// bin, over the `fh·fw` cells of the feature map. The naive reference of
-/// [`crate::roi_align::RoiTaps`], which training uses.
-pub fn roi_align_matrix(
-    rois: &[BoxF],
-    fh: usize,
-    fw: usize,
-    spatial_scale: f32,
-    pool: usize,
-    sampling: usize,
-) -> Vec<f32> {
+/// One ROI Align (torchvision `aligned = true`) on an `fh × fw` feature map: ROI coordinates
+/// times `spatial_scale` are feature-map cells, each ROI pools to `pool × pool` bins of
+/// `sampling²` samples each.
+///
+/// Training's ROI Align ([`roi_align_matrix`], [`crate::roi_align::RoiTaps`]) is deliberately
+/// independent of `sketchgrasp_detector`'s: the parity tests compare the two.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RoiAlign {
+    pub fh: usize,
+    pub fw: usize,
+    pub spatial_scale: f32,
+    pub pool: usize,
+    pub sampling: usize,
+}
+
+/// ROI Align as a dense interpolation matrix: row `(r·P + py)·P + px` holds the bilinear weights,
+/// averaged over the `sampling²` samples of that bin, over the `fh·fw` cells of the feature map.
+/// The naive reference of [`crate::roi_align::RoiTaps`], which training uses.
+pub fn roi_align_matrix(rois: &[BoxF], align: RoiAlign) -> Vec<f32> {
+    let RoiAlign {
+        fh, fw, sampling, ..
+    } = align;
     let cells = fh * fw;
-    let mut m = vec![0.0f32; rois.len() * pool * pool * cells];
+    let mut m = vec![0.0f32; rois.len() * align.pool * align.pool * cells];
     let inv = 1.0 / (sampling * sampling) as f32;
-    roi_samples(rois, spatial_scale, pool, sampling, |row, _, y, x| {
+    roi_samples(rois, align, |row, _, y, x| {
         for (c, w) in bilinear_taps(fh, fw, y, x).into_iter().flatten() {
             m[row * cells + c] += inv * w;
         }
@@ -147,11 +157,15 @@ pub fn roi_align_matrix(
 /// coordinates: row `(r·P + py)·P + px`, sample `iy·sampling + ix`.
 pub(crate) fn roi_samples(
     rois: &[BoxF],
-    spatial_scale: f32,
-    pool: usize,
-    sampling: usize,
+    align: RoiAlign,
     mut f: impl FnMut(usize, usize, f32, f32),
 ) {
+    let RoiAlign {
+        spatial_scale,
+        pool,
+        sampling,
+        ..
+    } = align;
     for (r, roi) in rois.iter().enumerate() {
         let x0 = roi[0] * spatial_scale - 0.5;
         let y0 = roi[1] * spatial_scale - 0.5;
@@ -178,23 +192,8 @@ pub(crate) fn bilinear_taps(fh: usize, fw: usize, y: f32, x: f32) -> Option<[(us
     if y < -1.0 || y > fh as f32 || x < -1.0 || x > fw as f32 {
         return None;
     }
-    let (mut y, mut x) = (y.max(0.0), x.max(0.0));
-    let (mut y_lo, mut x_lo) = (y as usize, x as usize);
-    let (y_hi, x_hi);
-    if y_lo >= fh - 1 {
-        y_lo = fh - 1;
-        y_hi = fh - 1;
-        y = y_lo as f32;
-    } else {
-        y_hi = y_lo + 1;
-    }
-    if x_lo >= fw - 1 {
-        x_lo = fw - 1;
-        x_hi = fw - 1;
-        x = x_lo as f32;
-    } else {
-        x_hi = x_lo + 1;
-    }
+    let (y_lo, y_hi, y) = axis_cells(y.max(0.0), fh);
+    let (x_lo, x_hi, x) = axis_cells(x.max(0.0), fw);
     let (ly, lx) = (y - y_lo as f32, x - x_lo as f32);
     let (hy, hx) = (1.0 - ly, 1.0 - lx);
     Some([
@@ -203,6 +202,17 @@ pub(crate) fn bilinear_taps(fh: usize, fw: usize, y: f32, x: f32) -> Option<[(us
         (y_hi * fw + x_lo, ly * hx),
         (y_hi * fw + x_hi, ly * lx),
     ])
+}
+
+/// Along one axis of `n` cells, the low and high cell that coordinate `v ≥ 0` lies between, and
+/// `v` itself, which at or past the last cell is that cell (torchvision's edge rule).
+fn axis_cells(v: f32, n: usize) -> (usize, usize, f32) {
+    let lo = v as usize;
+    if lo >= n - 1 {
+        (n - 1, n - 1, (n - 1) as f32)
+    } else {
+        (lo, lo + 1, v)
+    }
 }
 
 #[cfg(test)]
@@ -251,7 +261,14 @@ mod tests {
         let feat: Vec<f32> = (0..fh * fw).map(|i| (i % fw) as f32).collect();
         let roi = [16.0, 16.0, 80.0, 64.0];
         let pool = 2;
-        let m = roi_align_matrix(&[roi], fh, fw, 1.0 / 16.0, pool, 2);
+        let align = RoiAlign {
+            fh,
+            fw,
+            spatial_scale: 1.0 / 16.0,
+            pool,
+            sampling: 2,
+        };
+        let m = roi_align_matrix(&[roi], align);
         for px in 0..pool {
             let row = &m[px * fh * fw..][..fh * fw];
             let v: f32 = row.iter().zip(&feat).map(|(a, b)| a * b).sum();

@@ -541,21 +541,26 @@ mod tests {
         args: Args,
     }
 
+    /// `train --data toy:1 --config none.toml --out OUT EXTRA...`, parsed and run: its error.
+    fn train_error(out: &str, extra: &[&str]) -> String {
+        let argv = [
+            "train",
+            "--data",
+            "toy:1",
+            "--config",
+            "none.toml",
+            "--out",
+            out,
+        ];
+        let wrap = Wrap::try_parse_from(argv.iter().chain(extra)).unwrap();
+        run(wrap.args).unwrap_err().to_string()
+    }
+
     #[test]
     fn a_margin_outside_zero_to_one_is_refused_by_name() {
         for bad in ["1.5", "-0.1", "NaN"] {
             let margin = format!("--pretrain-sketch-margin={bad}");
-            let argv = [
-                "train",
-                "--data",
-                "toy:1",
-                "--config",
-                "none.toml",
-                "--out",
-                "none",
-            ];
-            let wrap = Wrap::try_parse_from(argv.into_iter().chain([margin.as_str()]));
-            let e = run(wrap.unwrap().args).unwrap_err().to_string();
+            let e = train_error("none", &[margin.as_str()]);
             assert!(e.contains("--pretrain-sketch-margin"), "{bad}: {e}");
         }
     }
@@ -565,20 +570,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join(crate::trainer::STATE_FILE), "{}").unwrap();
         let out = dir.path().display().to_string();
-        let argv = [
-            "train",
-            "--data",
-            "toy:1",
-            "--config",
-            "none.toml",
-            "--out",
-            out.as_str(),
-            "--pretrain-sketch",
-            "400",
-        ];
-        let e = run(Wrap::try_parse_from(argv).unwrap().args)
-            .unwrap_err()
-            .to_string();
+        let e = train_error(&out, &["--pretrain-sketch", "400"]);
         assert!(
             e.contains("already holds a checkpoint") && e.contains("--resume"),
             "{e}"

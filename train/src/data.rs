@@ -5,6 +5,7 @@
 use crate::error::{Result, TrainError};
 use crate::graph::SketchGraph;
 use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 use sketchgrasp_model::grasp::{wrap_angle_deg, Grasp};
 
 /// One sketch query on a scene: the sketch's graph and the grasps of the object it depicts.
@@ -55,6 +56,9 @@ impl Sample {
     }
 }
 
+/// Sketch graphs, each with its class index.
+pub type Labelled = Vec<(SketchGraph, u32)>;
+
 /// Yields the training sample of an iteration. Deterministic in `iteration`, so a resumed run sees
 /// the same data it would have seen uninterrupted.
 pub trait DataSource {
@@ -63,21 +67,13 @@ pub trait DataSource {
     /// Labelled train sketches for pretraining the sketch encoder as a category classifier:
     /// `per_class` graphs of each category with its class index, or `None` when the source has no
     /// categories (the toy world).
-    fn sketch_batch(
-        &self,
-        _rng: &mut rand_chacha::ChaCha8Rng,
-        _per_class: usize,
-    ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+    fn sketch_batch(&self, _rng: &mut ChaCha8Rng, _per_class: usize) -> Result<Option<Labelled>> {
         Ok(None)
     }
 
     /// `per_class` human train sketches of each of the eight categories (classes 0-7), drawn
     /// as training draws them, or `None` when the source has no human sketches.
-    fn human_sketches(
-        &self,
-        _rng: &mut rand_chacha::ChaCha8Rng,
-        _per_class: usize,
-    ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+    fn human_sketches(&self, _rng: &mut ChaCha8Rng, _per_class: usize) -> Result<Option<Labelled>> {
         Ok(None)
     }
 
@@ -86,16 +82,16 @@ pub trait DataSource {
     /// or `None` when the source has no sketch generator.
     fn generated_sketches(
         &self,
-        _rng: &mut rand_chacha::ChaCha8Rng,
+        _rng: &mut ChaCha8Rng,
         _per_class: usize,
         _augment: bool,
-    ) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+    ) -> Result<Option<Labelled>> {
         Ok(None)
     }
 
     /// Held-out labelled sketches of the eight categories (classes 0-7) on which the sketch
     /// pretraining reports its accuracy, or `None` when the source has none.
-    fn validation_sketches(&self) -> Result<Option<Vec<(crate::graph::SketchGraph, u32)>>> {
+    fn validation_sketches(&self) -> Result<Option<Labelled>> {
         Ok(None)
     }
 }

@@ -5,7 +5,7 @@
 //! sketch of its category. With `sketches_per_class = K` only the first K sketches of each file
 //! are used (the paper's few-shot setting).
 
-use crate::data::{DataSource, Query, Sample};
+use crate::data::{DataSource, Labelled, Query, Sample};
 use crate::error::{Result, TrainError};
 use crate::graph::SketchGraph;
 use rand::seq::SliceRandom;
@@ -173,11 +173,7 @@ impl DataSource for DatasetSource {
         )))
     }
 
-    fn sketch_batch(
-        &self,
-        rng: &mut ChaCha8Rng,
-        per_class: usize,
-    ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+    fn sketch_batch(&self, rng: &mut ChaCha8Rng, per_class: usize) -> Result<Option<Labelled>> {
         let mut out = Vec::new();
         for (c, list) in &self.sketches {
             for _ in 0..per_class {

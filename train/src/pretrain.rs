@@ -8,7 +8,7 @@ use crate::error::{Result, TrainError};
 use crate::graph::SketchGraph;
 use crate::net::Network;
 use crate::trainer::{Sgd, TrainConfig};
-use candle_core::{DType, Tensor, Var};
+use candle_core::{DType, Device, Tensor, Var};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
@@ -78,6 +78,28 @@ fn classifier_step(
     Ok((value, accuracy))
 }
 
+/// A throw-away linear classifier of `classes` on `c` features for a pretraining stage: weight
+/// `[classes, c]` drawn N(0, 0.01²) from `seed`, bias zero, both added to `vars` as
+/// `{name}.weight` and `{name}.bias`.
+fn linear_classifier(
+    vars: &mut BTreeMap<String, Var>,
+    name: &str,
+    seed: u64,
+    (classes, c): (usize, usize),
+    dev: &Device,
+) -> Result<(Var, Var)> {
+    let mut init = crate::net::Init::new(seed);
+    let w = Var::from_tensor(&Tensor::from_vec(
+        init.normal(classes * c, 0.01),
+        (classes, c),
+        dev,
+    )?)?;
+    let b = Var::zeros(classes, DType::F32, dev)?;
+    vars.insert(format!("{name}.weight"), w.clone());
+    vars.insert(format!("{name}.bias"), b.clone());
+    Ok((w, b))
+}
+
 /// Pretrain the sketch encoder alone: `cfg.sketch_pretrain_steps` steps of category
 /// classification (a throw-away linear classifier on Fs, cross-entropy) over batches of
 /// `per_class` train sketches of every category. A detector trained from scratch learns the
@@ -98,16 +120,14 @@ pub fn pretrain_sketch(
         return Ok(None);
     };
     let classes = first.iter().map(|(_, k)| *k).max().unwrap_or(0) as usize + 1;
-    let mut init = crate::net::Init::new(cfg.seed ^ 0xC1A5);
-    let w = Var::from_tensor(&Tensor::from_vec(
-        init.normal(classes * c, 0.01),
+    let mut vars: BTreeMap<String, Var> = net.sketch_vars();
+    let (w, b) = linear_classifier(
+        &mut vars,
+        "pretrain.classifier",
+        cfg.seed ^ 0xC1A5,
         (classes, c),
         dev,
-    )?)?;
-    let b = Var::zeros(classes, DType::F32, dev)?;
-    let mut vars: BTreeMap<String, Var> = net.sketch_vars();
-    vars.insert("pretrain.classifier.weight".into(), w.clone());
-    vars.insert("pretrain.classifier.bias".into(), b.clone());
+    )?;
     let mut sgd = Sgd::new();
     let mut batch = Some(first);
     let mut last = None;
@@ -324,13 +344,6 @@ pub fn pretrain_trunk(
     let size = (net.config.input.width / 5 / 16).max(1) * 16;
     let batch = batch.max(1);
     let classes = sketchgrasp_world::Category::ALL.len();
-    let mut init = crate::net::Init::new(cfg.seed ^ 0x7A0C);
-    let w = Var::from_tensor(&Tensor::from_vec(
-        init.normal(classes * c, 0.01),
-        (classes, c),
-        dev,
-    )?)?;
-    let b = Var::zeros(classes, DType::F32, dev)?;
     let trunk = |k: &str| ["conv1.", "bn1.", "layer"].iter().any(|p| k.starts_with(p));
     let mut vars: BTreeMap<String, Var> = net
         .params
@@ -339,8 +352,13 @@ pub fn pretrain_trunk(
         .filter(|(k, _)| trunk(k))
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
-    vars.insert("pretrain.trunk_classifier.weight".into(), w.clone());
-    vars.insert("pretrain.trunk_classifier.bias".into(), b.clone());
+    let (w, b) = linear_classifier(
+        &mut vars,
+        "pretrain.trunk_classifier",
+        cfg.seed ^ 0x7A0C,
+        (classes, c),
+        dev,
+    )?;
     let mut sgd = Sgd::new();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7A0C_7A0C);
     let (mut scene, mut pending) = (TRUNK_PRETRAIN_SCENES, Vec::<ObjectCrop>::new());

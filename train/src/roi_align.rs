@@ -6,7 +6,7 @@
 //! [`crate::boxes::roi_align_matrix`] is the naive reference it is tested against; a dense matmul
 //! cost 75× the arithmetic and most of a training step's ROI time.
 
-use crate::boxes::{bilinear_taps, roi_samples, BoxF};
+use crate::boxes::{bilinear_taps, roi_samples, BoxF, RoiAlign};
 use crate::error::Result;
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use std::sync::Arc;
@@ -24,20 +24,16 @@ pub struct RoiTaps {
 
 impl RoiTaps {
     /// torchvision's ROI Align (`aligned = true`), as [`crate::boxes::roi_align_matrix`].
-    pub fn new(
-        rois: &[BoxF],
-        fh: usize,
-        fw: usize,
-        spatial_scale: f32,
-        pool: usize,
-        sampling: usize,
-    ) -> Self {
+    pub fn new(rois: &[BoxF], align: RoiAlign) -> Self {
+        let RoiAlign {
+            fh, fw, sampling, ..
+        } = align;
         let per_row = 4 * sampling * sampling;
-        let rows = rois.len() * pool * pool;
+        let rows = rois.len() * align.pool * align.pool;
         let mut cell = vec![0u32; rows * per_row];
         let mut weight = vec![0.0f32; rows * per_row];
         let inv = 1.0 / (sampling * sampling) as f32;
-        roi_samples(rois, spatial_scale, pool, sampling, |row, s, y, x| {
+        roi_samples(rois, align, |row, s, y, x| {
             if let Some(taps) = bilinear_taps(fh, fw, y, x) {
                 let o = row * per_row + 4 * s;
                 for (t, (c, w)) in taps.into_iter().enumerate() {
@@ -57,7 +53,9 @@ impl RoiTaps {
 
     /// Pooled features `[rows, R]` from `feats` `[fh·fw, R]`, with the gradient to `feats`.
     pub fn pool(self: &Arc<Self>, feats: &Tensor) -> Result<Tensor> {
-        Ok(feats.contiguous()?.apply_op1(Gather(self.clone()))?)
+        Ok(feats
+            .contiguous()?
+            .apply_op1(TapsOp(self.clone(), Direction::Gather))?)
     }
 
     /// The non-zero taps `(cell, weight)` of one pooled row.
@@ -114,18 +112,38 @@ fn matrix<'a>(
     }
 }
 
-struct Gather(Arc<RoiTaps>);
-struct Scatter(Arc<RoiTaps>);
+/// Which way a [`TapsOp`] runs the taps.
+#[derive(Clone, Copy)]
+enum Direction {
+    /// [`RoiTaps::gather`]: pooled rows from feature cells.
+    Gather,
+    /// [`RoiTaps::scatter`], the transpose: feature cells from pooled rows.
+    Scatter,
+}
 
-impl CustomOp1 for Gather {
+/// The taps as a candle op. The gradient of either direction is the other, run untracked.
+struct TapsOp(Arc<RoiTaps>, Direction);
+
+impl CustomOp1 for TapsOp {
     fn name(&self) -> &'static str {
-        "roi-align-gather"
+        match self.1 {
+            Direction::Gather => "roi-align-gather",
+            Direction::Scatter => "roi-align-scatter",
+        }
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (src, r) = matrix(s, l, self.0.cells)?;
-        let out = self.0.gather(src, r);
-        Ok((CpuStorage::F32(out), Shape::from((self.0.rows, r))))
+        let taps = &self.0;
+        let (from, to) = match self.1 {
+            Direction::Gather => (taps.cells, taps.rows),
+            Direction::Scatter => (taps.rows, taps.cells),
+        };
+        let (src, r) = matrix(s, l, from)?;
+        let out = match self.1 {
+            Direction::Gather => taps.gather(src, r),
+            Direction::Scatter => taps.scatter(src, r),
+        };
+        Ok((CpuStorage::F32(out), Shape::from((to, r))))
     }
 
     fn bwd(
@@ -134,22 +152,14 @@ impl CustomOp1 for Gather {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<Option<Tensor>> {
+        let back = match self.1 {
+            Direction::Gather => Direction::Scatter,
+            Direction::Scatter => Direction::Gather,
+        };
         Ok(Some(
             grad.contiguous()?
-                .apply_op1_no_bwd(&Scatter(self.0.clone()))?,
+                .apply_op1_no_bwd(&TapsOp(self.0.clone(), back))?,
         ))
-    }
-}
-
-impl CustomOp1 for Scatter {
-    fn name(&self) -> &'static str {
-        "roi-align-scatter"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (grad, r) = matrix(s, l, self.0.rows)?;
-        let out = self.0.scatter(grad, r);
-        Ok((CpuStorage::F32(out), Shape::from((self.0.cells, r))))
     }
 }
 
@@ -175,16 +185,19 @@ mod tests {
         let (fh, fw, r, pool, sampling) = (6, 8, 5, 3, 2);
         let rois = rois();
         let rows = rois.len() * pool * pool;
-        let dense = Tensor::from_vec(
-            roi_align_matrix(&rois, fh, fw, 1.0 / 16.0, pool, sampling),
-            (rows, fh * fw),
-            &dev,
-        )
-        .unwrap();
+        let align = RoiAlign {
+            fh,
+            fw,
+            spatial_scale: 1.0 / 16.0,
+            pool,
+            sampling,
+        };
+        let dense =
+            Tensor::from_vec(roi_align_matrix(&rois, align), (rows, fh * fw), &dev).unwrap();
         let feats =
             Var::from_tensor(&Tensor::randn(0f32, 1.0, (fh * fw, r), &dev).unwrap()).unwrap();
         let upstream = Tensor::randn(0f32, 1.0, (rows, r), &dev).unwrap();
-        let taps = Arc::new(RoiTaps::new(&rois, fh, fw, 1.0 / 16.0, pool, sampling));
+        let taps = Arc::new(RoiTaps::new(&rois, align));
 
         let sparse = taps.pool(feats.as_tensor()).unwrap();
         let reference = dense.matmul(feats.as_tensor()).unwrap();
@@ -237,7 +250,14 @@ mod tests {
     #[test]
     fn a_wrong_feature_shape_is_an_error() {
         let dev = Device::Cpu;
-        let taps = Arc::new(RoiTaps::new(&rois(), 6, 8, 1.0 / 16.0, 2, 2));
+        let align = RoiAlign {
+            fh: 6,
+            fw: 8,
+            spatial_scale: 1.0 / 16.0,
+            pool: 2,
+            sampling: 2,
+        };
+        let taps = Arc::new(RoiTaps::new(&rois(), align));
         let wrong = Tensor::zeros((47, 3), candle_core::DType::F32, &dev).unwrap();
         let err = taps.pool(&wrong).unwrap_err().to_string();
         assert!(err.contains("[48, R]"), "{err}");

@@ -7,7 +7,7 @@
 //!
 //! Evaluation scenes come from a disjoint seed domain (bit 40 set), with testA / testB sketches.
 
-use crate::data::{DataSource, Query, Sample};
+use crate::data::{DataSource, Labelled, Query, Sample};
 use crate::error::{Result, TrainError};
 use crate::graph::SketchGraph;
 use rand::seq::SliceRandom;
@@ -246,11 +246,7 @@ impl DataSource for WorldSource {
 
     /// The eight categories (classes 0-7), and with [`SketchMix::pretrain_others`] the 18
     /// pretraining categories' human sketches as classes 8-25.
-    fn sketch_batch(
-        &self,
-        rng: &mut ChaCha8Rng,
-        per_class: usize,
-    ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+    fn sketch_batch(&self, rng: &mut ChaCha8Rng, per_class: usize) -> Result<Option<Labelled>> {
         let mut out = per_category(per_class, |c| self.train_sketch(rng, c))?;
         if self.mix.pretrain_others {
             for (k, (word, list)) in pretrain_sketches().iter().enumerate() {
@@ -265,11 +261,7 @@ impl DataSource for WorldSource {
     }
 
     /// Human train-split sketches (within the few-shot limit), augmented when asked.
-    fn human_sketches(
-        &self,
-        rng: &mut ChaCha8Rng,
-        per_class: usize,
-    ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+    fn human_sketches(&self, rng: &mut ChaCha8Rng, per_class: usize) -> Result<Option<Labelled>> {
         let out = per_category(per_class, |c| {
             let (strokes, what) = self.human_strokes(rng, c);
             self.finish(strokes, rng, &what)
@@ -284,7 +276,7 @@ impl DataSource for WorldSource {
         rng: &mut ChaCha8Rng,
         per_class: usize,
         augment: bool,
-    ) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+    ) -> Result<Option<Labelled>> {
         let out = per_category(per_class, |c| {
             let idx = rng.random_range(0..1u64 << 40);
             let strokes = generate_sketch(c, SketchSplit::Train, idx);
@@ -299,7 +291,7 @@ impl DataSource for WorldSource {
     }
 
     /// The human validation split of the eight categories, as drawn (never augmented).
-    fn validation_sketches(&self) -> Result<Option<Vec<(SketchGraph, u32)>>> {
+    fn validation_sketches(&self) -> Result<Option<Labelled>> {
         let mut out = Vec::new();
         for c in Category::ALL {
             for s in human_sketches(c, HumanSplit::Validation) {

@@ -3,41 +3,25 @@
 //! model loads back to the same outputs, and a batch of rasters encodes as each one alone. Parity
 //! with the runtime is in `parity.rs`.
 
+mod common;
+
+use common::{chain, toy, toy_detector};
 use sketchgrasp_model::config::{ModelConfig, SketchEncoderKind, TrunkConfig};
 use sketchgrasp_train::data::Augment;
 use sketchgrasp_train::graph::SketchGraph;
 use sketchgrasp_train::net::Network;
-use sketchgrasp_train::toy::ToySource;
 use sketchgrasp_train::{infer, trainer};
 
 /// `train_loop.rs`'s tiny model with a small raster trunk (basic [1, 1, 1], width 16, 64 px).
 fn tiny_image_config() -> ModelConfig {
-    let mut c = ModelConfig::paper();
-    c.input.width = 96;
-    c.input.height = 64;
-    c.trunk = TrunkConfig::resnet18(8);
+    let mut c = toy_detector();
     c.sketch.kind = SketchEncoderKind::Image;
     c.sketch.raster_size = 64;
     c.sketch.raster_trunk = Some(TrunkConfig {
         layers: [1, 1, 1],
         ..TrunkConfig::resnet18(16)
     });
-    c.rpn.mid_channels = 32;
-    c.rpn.anchor_scales = vec![1.0, 2.0];
-    c.rpn.anchor_ratios = vec![0.5, 2.0];
-    c.rpn.pre_nms_top_n = 200;
-    c.rpn.post_nms_top_n = 50;
-    c.roi_head.reduce_channels = 8;
-    c.roi_head.fc_width = 32;
     c
-}
-
-fn toy() -> ToySource {
-    ToySource {
-        width: 96,
-        height: 64,
-        seed: 3,
-    }
 }
 
 fn line(from: [f32; 2], to: [f32; 2]) -> SketchGraph {
@@ -50,15 +34,7 @@ fn line(from: [f32; 2], to: [f32; 2]) -> SketchGraph {
             ]
         })
         .collect();
-    let neighbours = (0..5usize)
-        .map(|i| {
-            [i.checked_sub(1), (i + 1 < 5).then_some(i + 1)]
-                .into_iter()
-                .flatten()
-                .collect()
-        })
-        .collect();
-    SketchGraph::from_parts(nodes, neighbours).unwrap()
+    chain(nodes).unwrap()
 }
 
 #[test]

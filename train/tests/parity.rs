@@ -2,7 +2,10 @@
 //! agree on Fc, Fs, the RPN outputs and the final grasps, within 1e-4 relative, with either sketch
 //! encoder (the GCN, or the image variant: rasterised sketch through its own trunk).
 
+mod common;
+
 use candle_core::Tensor;
+use common::small_detector;
 use sketchgrasp_model::config::{
     BatchNormStats, ModelConfig, RoiDecode, SketchEncoderKind, TrunkConfig,
 };
@@ -12,19 +15,10 @@ use sketchgrasp_train::{infer, trainer, world_data};
 use sketchgrasp_world::{generate_sketch, Category, Scene, SceneConfig, SketchSplit};
 use std::collections::BTreeMap;
 
+/// 128 × 96, anchors 0.5, 1, 2 × ratios 0.5, 1, 300 / 60 proposals, a GCN of hidden width 16.
 fn small_config() -> ModelConfig {
-    let mut c = ModelConfig::paper();
-    c.input.width = 128;
-    c.input.height = 96;
-    c.trunk = TrunkConfig::resnet18(8);
+    let mut c = small_detector((128, 96), &[0.5, 1.0, 2.0], &[0.5, 1.0], (300, 60));
     c.sketch.hidden = 16;
-    c.rpn.mid_channels = 32;
-    c.rpn.anchor_scales = vec![0.5, 1.0, 2.0];
-    c.rpn.anchor_ratios = vec![0.5, 1.0];
-    c.rpn.pre_nms_top_n = 300;
-    c.rpn.post_nms_top_n = 60;
-    c.roi_head.reduce_channels = 8;
-    c.roi_head.fc_width = 32;
     c
 }
 

@@ -2,8 +2,11 @@
 //! stops training keeping the last good checkpoint, exported weights load back, and gradients
 //! agree with finite differences.
 
+mod common;
+
+use common::{chain, max_abs_diff, toy, toy_detector};
 use rand::SeedableRng;
-use sketchgrasp_model::config::{ModelConfig, TrunkConfig};
+use sketchgrasp_model::config::ModelConfig;
 use sketchgrasp_train::data::{Augment, DataSource, Sample};
 use sketchgrasp_train::net::Network;
 use sketchgrasp_train::pretrain;
@@ -11,19 +14,10 @@ use sketchgrasp_train::toy::ToySource;
 use sketchgrasp_train::trainer::{self, scene_loss, TrainConfig};
 use sketchgrasp_train::TrainError;
 
+/// The toy detector with a GCN of hidden width 16.
 fn tiny_config() -> ModelConfig {
-    let mut c = ModelConfig::paper();
-    c.input.width = 96;
-    c.input.height = 64;
-    c.trunk = TrunkConfig::resnet18(8);
+    let mut c = toy_detector();
     c.sketch.hidden = 16;
-    c.rpn.mid_channels = 32;
-    c.rpn.anchor_scales = vec![1.0, 2.0];
-    c.rpn.anchor_ratios = vec![0.5, 2.0];
-    c.rpn.pre_nms_top_n = 200;
-    c.rpn.post_nms_top_n = 50;
-    c.roi_head.reduce_channels = 8;
-    c.roi_head.fc_width = 32;
     c
 }
 
@@ -73,14 +67,6 @@ fn assert_only_the_sketch_encoder_changed(
             .to_scalar()
             .unwrap();
         assert_eq!(diff, 0.0, "{name} changed during {stage}");
-    }
-}
-
-fn toy() -> ToySource {
-    ToySource {
-        width: 96,
-        height: 64,
-        seed: 3,
     }
 }
 
@@ -144,60 +130,32 @@ fn kept_checkpoints_hold_the_model_of_their_iteration() {
 fn resume_continues_exactly() {
     let straight = tempfile::tempdir().unwrap();
     let split = tempfile::tempdir().unwrap();
+    // `iterations` of the tiny schedule on the toy world, starting over or resuming.
+    let train = |net: &Network, iterations: u64, out: &std::path::Path, resume: bool| {
+        trainer::train(
+            net,
+            &mut toy(),
+            &tiny_train(iterations),
+            out,
+            resume,
+            &mut |_| {},
+        )
+    };
     let net_a = Network::new(&tiny_config(), 2).unwrap();
-    trainer::train(
-        &net_a,
-        &mut toy(),
-        &tiny_train(20),
-        straight.path(),
-        false,
-        &mut |_| {},
-    )
-    .unwrap();
+    train(&net_a, 20, straight.path(), false).unwrap();
     let net_b = Network::new(&tiny_config(), 2).unwrap();
-    trainer::train(
-        &net_b,
-        &mut toy(),
-        &tiny_train(10),
-        split.path(),
-        false,
-        &mut |_| {},
-    )
-    .unwrap();
+    train(&net_b, 10, split.path(), false).unwrap();
     // A fresh process: new network, resume from the directory.
     let net_c = Network::new(&tiny_config(), 99).unwrap();
-    trainer::train(
-        &net_c,
-        &mut toy(),
-        &tiny_train(20),
-        split.path(),
-        true,
-        &mut |_| {},
-    )
-    .unwrap();
+    train(&net_c, 20, split.path(), true).unwrap();
     let a = net_a.params.export();
     let c = net_c.params.export();
     for (name, ta) in &a {
-        let diff = (ta - &c[name])
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let diff = max_abs_diff(ta, &c[name]);
         assert!(diff < 1e-5, "{name} differs by {diff}");
     }
     // Starting over in a directory that holds a checkpoint is refused.
-    let err = trainer::train(
-        &net_c,
-        &mut toy(),
-        &tiny_train(20),
-        split.path(),
-        false,
-        &mut |_| {},
-    )
-    .unwrap_err();
+    let err = train(&net_c, 20, split.path(), false).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
 }
 
@@ -350,22 +308,32 @@ impl DataSource for LineSketches {
                         }
                     })
                     .collect();
-                let neighbours = (0..6usize)
-                    .map(|i| {
-                        [i.checked_sub(1), (i + 1 < 6).then_some(i + 1)]
-                            .into_iter()
-                            .flatten()
-                            .collect()
-                    })
-                    .collect();
-                out.push((
-                    sketchgrasp_train::graph::SketchGraph::from_parts(nodes, neighbours)?,
-                    class,
-                ));
+                out.push((chain(nodes)?, class));
             }
         }
         Ok(Some(out))
     }
+}
+
+/// Runs `stage` on a fresh tiny network (seed 4), checks that it changed only the sketch
+/// encoder's weights (`what` names the stage in a failure), and returns the network.
+fn only_the_sketch_encoder_changes(what: &str, stage: impl FnOnce(&Network)) -> Network {
+    let net = Network::new(&tiny_config(), 4).unwrap();
+    let before = snapshot(&net);
+    stage(&net);
+    assert_only_the_sketch_encoder_changed(&before, &net, what);
+    net
+}
+
+/// Sketch pretraining on [`LineSketches`], 8 per class; the last batch's (loss, accuracy).
+fn pretrain_lines(
+    net: &Network,
+    cfg: &TrainConfig,
+    on_step: &mut dyn FnMut(u64, f32, f32),
+) -> (f32, f32) {
+    pretrain::pretrain_sketch(net, &LineSketches, cfg, 8, on_step)
+        .unwrap()
+        .expect("labelled sketches")
 }
 
 #[test]
@@ -377,11 +345,7 @@ fn sketch_pretraining_with_a_cosine_margin_separates_the_classes_too() {
         ..tiny_train(0)
     };
     let mut losses = Vec::new();
-    let last = pretrain::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, loss, _| {
-        losses.push(loss)
-    })
-    .unwrap()
-    .expect("labelled sketches");
+    let last = pretrain_lines(&net, &cfg, &mut |_, loss, _| losses.push(loss));
     assert_eq!(last.1, 1.0, "final batch accuracy; losses {losses:?}");
     assert!(losses.iter().all(|l| l.is_finite()));
     assert!(losses[59] < losses[0], "{losses:?}");
@@ -389,21 +353,16 @@ fn sketch_pretraining_with_a_cosine_margin_separates_the_classes_too() {
 
 #[test]
 fn sketch_pretraining_separates_classes_and_touches_only_the_sketch_encoder() {
-    let net = Network::new(&tiny_config(), 4).unwrap();
-    let before = snapshot(&net);
     let cfg = TrainConfig {
         sketch_pretrain_steps: 60,
         ..tiny_train(0)
     };
-    let mut accuracies = Vec::new();
-    let last = pretrain::pretrain_sketch(&net, &LineSketches, &cfg, 8, &mut |_, _, acc| {
-        accuracies.push(acc)
-    })
-    .unwrap()
-    .expect("labelled sketches");
-    assert_eq!(accuracies.len(), 60);
-    assert_eq!(last.1, 1.0, "final batch accuracy {accuracies:?}");
-    assert_only_the_sketch_encoder_changed(&before, &net, "sketch pretraining");
+    let net = only_the_sketch_encoder_changes("sketch pretraining", |net| {
+        let mut accuracies = Vec::new();
+        let last = pretrain_lines(net, &cfg, &mut |_, _, acc| accuracies.push(acc));
+        assert_eq!(accuracies.len(), 60);
+        assert_eq!(last.1, 1.0, "final batch accuracy {accuracies:?}");
+    });
     assert!(
         pretrain::pretrain_sketch(&net, &toy(), &cfg, 8, &mut |_, _, _| {})
             .unwrap()
@@ -563,8 +522,7 @@ fn a_stride_16_model_initialises_a_stride_8_run() {
     let (a, b) = (s16.params.export(), s8.params.export());
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for (name, t) in &a {
-        let d = (t - &b[name]).unwrap().abs().unwrap().max_all().unwrap();
-        assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0, "{name}");
+        assert_eq!(max_abs_diff(t, &b[name]), 0.0, "{name}");
     }
     // The stride-8 run trains on a map twice as fine.
     let mut source = toy();
@@ -620,16 +578,7 @@ impl AngledLines {
             let end = nodes[7];
             nodes.push([end[0] - 0.2 * dy, end[1] + 0.2 * dx]);
         }
-        let n = nodes.len();
-        let neighbours = (0..n)
-            .map(|i| {
-                [i.checked_sub(1), (i + 1 < n).then_some(i + 1)]
-                    .into_iter()
-                    .flatten()
-                    .collect()
-            })
-            .collect();
-        sketchgrasp_train::graph::SketchGraph::from_parts(nodes, neighbours).unwrap()
+        chain(nodes).unwrap()
     }
 
     fn batch(
@@ -671,43 +620,42 @@ impl DataSource for AngledLines {
 #[test]
 fn distillation_puts_human_sketches_by_their_category_and_touches_only_the_sketch_encoder() {
     use sketchgrasp_train::distill::{distill_sketch, DistillSettings, Teacher};
-    let net = Network::new(&tiny_config(), 4).unwrap();
-    let before = snapshot(&net);
     let cfg = TrainConfig {
         lr: 0.1,
         ..tiny_train(0)
     };
-    // The frozen copy is the same seeded network: the CLI's teacher, loaded apart.
-    let frozen = Network::new(&tiny_config(), 4).unwrap();
-    let teacher = Teacher::capture(&net, &AngledLines, 1)
+    only_the_sketch_encoder_changes("the distillation", |net| {
+        // The frozen copy is the same seeded network: the CLI's teacher, loaded apart.
+        let frozen = Network::new(&tiny_config(), 4).unwrap();
+        let teacher = Teacher::capture(net, &AngledLines, 1)
+            .unwrap()
+            .with_frozen(frozen);
+        let mut reports = Vec::new();
+        let settings = DistillSettings {
+            steps: 200,
+            per_class: 4,
+            keep: 4.0,
+        };
+        let last = distill_sketch(net, &teacher, &AngledLines, &cfg, settings, &mut |r| {
+            reports.push(*r)
+        })
         .unwrap()
-        .with_frozen(frozen);
-    let mut reports = Vec::new();
-    let settings = DistillSettings {
-        steps: 200,
-        per_class: 4,
-        keep: 4.0,
-    };
-    let last = distill_sketch(&net, &teacher, &AngledLines, &cfg, settings, &mut |r| {
-        reports.push(*r)
-    })
-    .unwrap()
-    .expect("held-out human sketches");
-    let first = reports[0];
-    assert_eq!((first.step, last.step), (0, 200));
-    assert_eq!(
-        first.generated_drift, 0.0,
-        "the teacher is the encoder as loaded"
-    );
-    assert!(
-        last.human_accuracy > first.human_accuracy + 0.25,
-        "held-out human accuracy {} → {}",
-        first.human_accuracy,
-        last.human_accuracy
-    );
-    assert!(
-        last.generated_drift.is_finite() && last.generated_drift < 0.5,
-        "{last:?}"
-    );
-    assert_only_the_sketch_encoder_changed(&before, &net, "the distillation");
+        .expect("held-out human sketches");
+        let first = reports[0];
+        assert_eq!((first.step, last.step), (0, 200));
+        assert_eq!(
+            first.generated_drift, 0.0,
+            "the teacher is the encoder as loaded"
+        );
+        assert!(
+            last.human_accuracy > first.human_accuracy + 0.25,
+            "held-out human accuracy {} → {}",
+            first.human_accuracy,
+            last.human_accuracy
+        );
+        assert!(
+            last.generated_drift.is_finite() && last.generated_drift < 0.5,
+            "{last:?}"
+        );
+    });
 }

@@ -342,18 +342,7 @@ pub struct PredictionsFile {
 pub struct PredictionEntry {
     pub image: String,
     pub category: Category,
-    pub grasps: Vec<PredictedGrasp>,
-}
-
-#[derive(Clone, Copy, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PredictedGrasp {
-    pub x: f32,
-    pub y: f32,
-    pub w: f32,
-    pub h: f32,
-    pub theta_deg: f32,
-    pub score: f32,
+    pub grasps: Vec<Grasp>,
 }
 
 /// Parses and validates a predictions file against an evaluation set. Errors name the file and
@@ -391,14 +380,7 @@ pub fn parse_predictions(
                     "grasps[{j}] needs finite values and positive w and h"
                 )));
             }
-            grasps.push(Grasp {
-                x: g.x,
-                y: g.y,
-                w: g.w,
-                h: g.h,
-                theta_deg: g.theta_deg,
-                score: g.score,
-            });
+            grasps.push(*g);
         }
         if out
             .insert((entry.image.clone(), entry.category), grasps)

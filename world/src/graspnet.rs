@@ -14,8 +14,12 @@ pub struct GraspNetRect {
     pub object_id: i64,
 }
 
+/// Brackets a header may nest: the dict, the shape tuple, and room for a structured dtype's list.
+const MAX_HEADER_NESTING: usize = 4;
+
 /// Checks that a `.npy` header's stated length lies inside the file before `npyz` allocates it:
-/// magic, version 1.x (u16 length at byte 8) or 2.x/3.x (u32 at byte 8).
+/// magic, version 1.x (u16 length at byte 8) or 2.x/3.x (u32 at byte 8), and that it is not
+/// nested deeper than [`MAX_HEADER_NESTING`].
 fn npy_header_fits(bytes: &[u8]) -> Result<(), String> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err("not a .npy file: no \\x93NUMPY magic".into());
@@ -37,6 +41,21 @@ fn npy_header_fits(bytes: &[u8]) -> Result<(), String> {
             "not a .npy file: its header says {len} bytes, the file has {} after the preamble",
             bytes.len() - start
         ));
+    }
+    // A plain array's header is a dict holding a shape tuple: two levels. npyz's literal parser
+    // takes time that grows steeply with nesting, so deep brackets are refused before it runs.
+    let mut depth = 0usize;
+    for &b in &bytes[start..start + len] {
+        match b {
+            b'{' | b'(' | b'[' => depth += 1,
+            b'}' | b')' | b']' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+        if depth > MAX_HEADER_NESTING {
+            return Err(format!(
+                "not a GraspNet .npy: its header is nested more than {MAX_HEADER_NESTING} deep"
+            ));
+        }
     }
     Ok(())
 }
@@ -145,6 +164,22 @@ mod tests {
         w.extend(data.iter().copied()).unwrap();
         w.finish().unwrap();
         buf
+    }
+
+    #[test]
+    fn a_deeply_nested_header_is_refused_before_the_header_parser_runs() {
+        // The fuzzer's input (a 10-minute run timed out in npyz's header parser): a header of
+        // nested `{{{{…`, which the parser explores at a cost that grows with the depth.
+        let found =
+            &include_bytes!("../../fuzz/regressions/dataset_readers-graspnet-npy-nesting-timeout")
+                [1..];
+        let e = parse_graspnet_npy(found, "fuzz.npy")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fuzz.npy") && e.contains("nested"), "{e}");
+        // A real header nests two deep (the dict and the shape tuple) and still parses.
+        let ok = npy_f32(&[1, 7], &[100.0, 50.0, 120.0, 50.0, 10.0, 0.9, 3.0]);
+        assert_eq!(parse_graspnet_npy(&ok, "ok.npy").unwrap().len(), 1);
     }
 
     #[test]

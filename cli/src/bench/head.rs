@@ -280,21 +280,12 @@ pub fn run(args: Args) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Wrap {
-        #[command(flatten)]
-        args: Args,
-    }
 
     #[test]
     fn a_trained_model_is_timed_at_its_input_size_and_twice_it() {
         let model = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default");
-        let args =
-            Wrap::try_parse_from(["head", "--model", model, "--runs", "1", "--threads", "1"])
-                .unwrap()
-                .args;
+        let argv = ["head", "--model", model, "--runs", "1", "--threads", "1"];
+        let args: Args = crate::tests::parse_args(&argv).unwrap();
         let rows = model_rows(&args, args.model.as_deref().unwrap()).unwrap();
         let cfg = ModelConfig::load(&std::path::Path::new(model).join("model.toml")).unwrap();
         let (w, h) = (cfg.input.width, cfg.input.height);

@@ -4,13 +4,14 @@
 
 #![allow(dead_code)] // each test binary uses part of this
 
-use std::io::{BufRead, Read, Write};
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
+use sketchgrasp_e2e::{forward_lines, forward_picked, ChildGuard};
 
 pub const EXE: &str = env!("CARGO_BIN_EXE_sketchgrasp");
 pub const TINY: &str = concat!(
@@ -20,7 +21,7 @@ pub const TINY: &str = concat!(
 
 /// A running `sketchgrasp station`; SIGKILLed if a test panics before [`Station::stop`].
 pub struct Station {
-    child: Option<Child>,
+    child: ChildGuard,
     pub url: String,
     pub port: u16,
     pub token: String,
@@ -43,31 +44,13 @@ impl Station {
             .expect("spawn sketchgrasp station");
         let prefix = format!("sgstation_{}_", child.id());
         let (url_tx, url_rx) = mpsc::channel();
-        let stdout = child.stdout.take().expect("piped");
-        std::thread::spawn(move || {
-            for line in std::io::BufReader::new(stdout)
-                .lines()
-                .map_while(Result::ok)
-            {
-                eprintln!("{line}");
-                if let Some(url) = line.strip_prefix("station: ") {
-                    let _ = url_tx.send(url.to_string());
-                }
-            }
+        forward_picked(child.stdout.take().expect("piped"), url_tx, |line| {
+            line.strip_prefix("station: ").map(str::to_string)
         });
         let (tx, lines) = mpsc::channel();
-        let stderr = child.stderr.take().expect("piped");
-        std::thread::spawn(move || {
-            for line in std::io::BufReader::new(stderr)
-                .lines()
-                .map_while(Result::ok)
-            {
-                eprintln!("{line}");
-                let _ = tx.send(line);
-            }
-        });
+        forward_lines(child.stderr.take().expect("piped"), tx);
         let mut station = Station {
-            child: Some(child),
+            child: ChildGuard(Some(child)),
             url: String::new(),
             port: 0,
             token: String::new(),
@@ -88,7 +71,7 @@ impl Station {
     }
 
     pub fn pid(&self) -> u32 {
-        self.child.as_ref().map_or(0, Child::id)
+        self.child.0.as_ref().map_or(0, Child::id)
     }
 
     /// `GET path` with the token as a query parameter.
@@ -144,7 +127,7 @@ impl Station {
 
     /// SIGINT, then checks the exit status and that nothing of the run is left in /dev/shm.
     pub fn stop(mut self) {
-        let mut child = self.child.take().expect("running");
+        let mut child = self.child.0.take().expect("running");
         // SAFETY: kill(2) with a pid this test spawned and has not reaped.
         unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
         let end = Instant::now() + Duration::from_secs(30);
@@ -161,15 +144,6 @@ impl Station {
         assert!(status.success(), "station exited with {status}");
         let left = sketchgrasp_service_runtime::run_leftovers(&self.prefix);
         assert!(left.is_empty(), "left behind: {left:?}");
-    }
-}
-
-impl Drop for Station {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
     }
 }
 

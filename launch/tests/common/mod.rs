@@ -10,6 +10,11 @@ use std::time::{Duration, Instant};
 
 use sketchgrasp_launch::{Event, LaunchOptions, Launcher, Plan, PlanContext, RunningGraph};
 
+// The e2e helpers' channel wait (standard library only), shared rather than copied.
+#[path = "../../../tests/src/recv.rs"]
+mod recv;
+use recv::recv_until;
+
 /// Generous: conditions normally hold in milliseconds; this only stops a hung test.
 pub const WATCHDOG: Duration = Duration::from_secs(30);
 
@@ -82,23 +87,13 @@ pub struct Events {
 
 impl Events {
     /// Waits (with the watchdog) until an event matching `pred` arrives; returns it.
-    pub fn wait_for(&mut self, what: &str, mut pred: impl FnMut(&Event) -> bool) -> Event {
-        let deadline = Instant::now() + WATCHDOG;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self.rx.recv_timeout(left) {
-                Ok(e) => {
-                    self.seen.push(e.clone());
-                    if pred(&e) {
-                        return e;
-                    }
-                }
-                Err(_) => panic!(
-                    "timed out waiting for {what}; events so far: {:#?}",
-                    self.seen
-                ),
-            }
-        }
+    pub fn wait_for(&mut self, what: &str, pred: impl FnMut(&Event) -> bool) -> Event {
+        recv_until(&self.rx, &mut self.seen, WATCHDOG, pred).unwrap_or_else(|_| {
+            panic!(
+                "timed out waiting for {what}; events so far: {:#?}",
+                self.seen
+            )
+        })
     }
 
     /// Everything until the graph's `Stopped` event.

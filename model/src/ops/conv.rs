@@ -78,14 +78,7 @@ impl Conv2dParams {
     /// Output shape for an input shape, or why there is none.
     pub fn output_shape(&self, input: Nhwc) -> Result<Nhwc, ShapeError> {
         self.validate()?;
-        if input.c != self.in_channels {
-            return Err(ShapeError::mismatch(
-                "conv2d",
-                "input channels",
-                self.in_channels,
-                input.c,
-            ));
-        }
+        ShapeError::expect_eq("conv2d", "input channels", self.in_channels, input.c)?;
         let axis = |size: usize, a: usize| -> Result<usize, ShapeError> {
             let span = self.dilation[a] * (self.kernel[a] - 1) + 1;
             let padded = size + 2 * self.padding[a];
@@ -142,9 +135,7 @@ impl BatchNorm {
             ("batch-norm running_mean length", &self.running_mean),
             ("batch-norm running_var length", &self.running_var),
         ] {
-            if v.len() != channels {
-                return Err(ShapeError::mismatch(op, what, channels, v.len()));
-            }
+            ShapeError::expect_eq(op, what, channels, v.len())?;
         }
         Ok(())
     }
@@ -162,18 +153,44 @@ impl BatchNorm {
     }
 }
 
+/// The bias of `n` outputs (zero where absent) with `bn` folded in, and the per-output scale the
+/// weights take (one where there is no `bn`); `check_bn` vets `bn` first.
+pub(super) fn fold_bias(
+    op: &'static str,
+    bias: Option<&[f32]>,
+    n: usize,
+    bn: Option<&BatchNorm>,
+    check_bn: impl Fn(&BatchNorm) -> Result<(), ShapeError>,
+) -> Result<(Vec<f32>, Vec<f32>), ShapeError> {
+    let mut b = match bias {
+        Some(b) => {
+            ShapeError::expect_eq(op, "bias length", n, b.len())?;
+            b.to_vec()
+        }
+        None => vec![0.0; n],
+    };
+    let mut scale = vec![1.0f32; n];
+    if let Some(bn) = bn {
+        check_bn(bn)?;
+        let (s, shift) = bn.scale_shift();
+        for o in 0..n {
+            b[o] = b[o] * s[o] + shift[o];
+        }
+        scale = s;
+    }
+    Ok((b, scale))
+}
+
 impl BatchNorm {
     fn check_image_stats(&self, t: Nhwc, e: &Epilogue<'_>) -> Result<(), ShapeError> {
         self.check(t.c, "batch_norm (image statistics)")?;
         if let Some(r) = e.residual {
-            if r.shape() != t {
-                return Err(ShapeError::mismatch(
-                    "batch_norm (image statistics)",
-                    "residual shape",
-                    t,
-                    r.shape(),
-                ));
-            }
+            ShapeError::expect_eq(
+                "batch_norm (image statistics)",
+                "residual shape",
+                t,
+                r.shape(),
+            )?;
         }
         Ok(())
     }
@@ -230,6 +247,8 @@ impl BatchNorm {
     }
 
     /// Reference for [`BatchNorm::apply_image_stats`]: each sample and channel on its own, in f64.
+    /// Deliberately independent of the fast path (only the shape check is shared): the tests
+    /// compare the two.
     pub fn apply_image_stats_reference(
         &self,
         mut t: TensorViewMut<'_>,
@@ -347,22 +366,7 @@ impl Conv2d {
             ));
         }
         let o_n = params.out_channels;
-        let mut b = match bias {
-            Some(b) if b.len() != o_n => {
-                return Err(ShapeError::mismatch("conv2d", "bias length", o_n, b.len()))
-            }
-            Some(b) => b.to_vec(),
-            None => vec![0.0; o_n],
-        };
-        let mut scale = vec![1.0f32; o_n];
-        if let Some(bn) = bn {
-            bn.check(o_n, "conv2d")?;
-            let (s, shift) = bn.scale_shift();
-            for o in 0..o_n {
-                b[o] = b[o] * s[o] + shift[o];
-            }
-            scale = s;
-        }
+        let (b, scale) = fold_bias("conv2d", bias, o_n, bn, |bn| bn.check(o_n, "conv2d"))?;
         let (c_n, kh, kw) = (params.in_channels, params.kernel[0], params.kernel[1]);
         let k_n = kh * kw * c_n;
         let mut weight_kxo = vec![0.0f32; k_n * o_n];
@@ -429,18 +433,9 @@ impl Conv2d {
         epilogue: &Epilogue<'_>,
     ) -> Result<(), ShapeError> {
         let want = self.output_shape(input)?;
-        if output != want {
-            return Err(ShapeError::mismatch("conv2d", "output shape", want, output));
-        }
+        ShapeError::expect_eq("conv2d", "output shape", want, output)?;
         if let Some(r) = epilogue.residual {
-            if r.shape() != want {
-                return Err(ShapeError::mismatch(
-                    "conv2d",
-                    "residual shape",
-                    want,
-                    r.shape(),
-                ));
-            }
+            ShapeError::expect_eq("conv2d", "residual shape", want, r.shape())?;
         }
         Ok(())
     }
@@ -627,22 +622,13 @@ pub fn conv2d_reference(
 ) -> Result<(), ShapeError> {
     let is = input.shape();
     let os = params.output_shape(is)?;
-    if output.shape() != os {
-        return Err(ShapeError::mismatch(
-            "conv2d_reference",
-            "output shape",
-            os,
-            output.shape(),
-        ));
-    }
-    if weight_oihw.len() != params.weight_len() {
-        return Err(ShapeError::mismatch(
-            "conv2d_reference",
-            "weight length",
-            params.weight_len(),
-            weight_oihw.len(),
-        ));
-    }
+    ShapeError::expect_eq("conv2d_reference", "output shape", os, output.shape())?;
+    ShapeError::expect_eq(
+        "conv2d_reference",
+        "weight length",
+        params.weight_len(),
+        weight_oihw.len(),
+    )?;
     let (kh, kw, c_n) = (params.kernel[0], params.kernel[1], is.c);
     let out = output.data_mut();
     for n in 0..os.n {

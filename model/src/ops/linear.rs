@@ -1,6 +1,7 @@
 //! Fully connected layer on row matrices: `Y = act(X · Wᵀ + b)` with `X` rows × in, `W` out × in
 //! (PyTorch layout), optional batch norm over the outputs folded in at construction.
 
+use super::conv::fold_bias;
 use super::BatchNorm;
 use crate::tensor::ShapeError;
 use faer::prelude::ReborrowMut;
@@ -41,34 +42,9 @@ impl Linear {
                 weight.len(),
             ));
         }
-        let mut b = match bias {
-            Some(b) if b.len() != out_features => {
-                return Err(ShapeError::mismatch(
-                    "linear",
-                    "bias length",
-                    out_features,
-                    b.len(),
-                ))
-            }
-            Some(b) => b.to_vec(),
-            None => vec![0.0; out_features],
-        };
-        let mut scale = vec![1.0; out_features];
-        if let Some(bn) = bn {
-            if bn.channels() != out_features {
-                return Err(ShapeError::mismatch(
-                    "linear",
-                    "batch-norm channels",
-                    out_features,
-                    bn.channels(),
-                ));
-            }
-            let (s, shift) = bn.scale_shift();
-            for o in 0..out_features {
-                b[o] = b[o] * s[o] + shift[o];
-            }
-            scale = s;
-        }
+        let (b, scale) = fold_bias("linear", bias, out_features, bn, |bn| {
+            ShapeError::expect_eq("linear", "batch-norm channels", out_features, bn.channels())
+        })?;
         let mut weight_t = vec![0.0; in_features * out_features];
         for o in 0..out_features {
             for i in 0..in_features {
@@ -97,14 +73,7 @@ impl Linear {
     }
 
     fn check(&self, input: MatRef<'_, f32>, output: &MatMut<'_, f32>) -> Result<(), ShapeError> {
-        if input.ncols() != self.in_features {
-            return Err(ShapeError::mismatch(
-                "linear",
-                "input columns",
-                self.in_features,
-                input.ncols(),
-            ));
-        }
+        ShapeError::expect_eq("linear", "input columns", self.in_features, input.ncols())?;
         if output.nrows() != input.nrows() || output.ncols() != self.out_features {
             return Err(ShapeError::mismatch(
                 "linear",
@@ -142,7 +111,8 @@ impl Linear {
         Ok(())
     }
 
-    /// Reference: dot products in f64.
+    /// Reference: dot products in f64. Deliberately independent of the fast path (only the shape
+    /// check is shared): the tests compare the two.
     pub fn forward_reference(
         &self,
         input: MatRef<'_, f32>,

@@ -43,14 +43,7 @@ impl Pool2dParams {
     }
     fn check(&self, input: Nhwc, output: Nhwc) -> Result<(), ShapeError> {
         let want = self.output_shape(input)?;
-        if want != output {
-            return Err(ShapeError::mismatch(
-                "max_pool2d",
-                "output shape",
-                want,
-                output,
-            ));
-        }
+        ShapeError::expect_eq("max_pool2d", "output shape", want, output)?;
         Ok(())
     }
     /// Input index range of output coordinate `o` along an axis of `size`.
@@ -183,37 +176,42 @@ pub fn global_mean_pool(input: TensorView<'_>) -> Result<Tensor, ShapeError> {
 
 /// Reference global max: per channel, a scan over the pixels.
 pub fn global_max_pool_reference(input: TensorView<'_>) -> Result<Tensor, ShapeError> {
-    let s = input.shape();
-    check_global(s, "global_max_pool")?;
-    let mut out = Tensor::zeros(Nhwc::new(s.n, 1, 1, s.c));
-    for n in 0..s.n {
-        for c in 0..s.c {
-            let mut m = f32::NEG_INFINITY;
-            for y in 0..s.h {
-                for x in 0..s.w {
-                    m = m.max(input.at(n, y, x, c));
-                }
-            }
-            out.data_mut()[n * s.c + c] = m;
-        }
-    }
-    Ok(out)
+    global_pool_reference(input, "global_max_pool", f32::NEG_INFINITY, f32::max, |m| m)
 }
 
 /// Reference global mean: per channel, f64 sum over the pixels.
 pub fn global_mean_pool_reference(input: TensorView<'_>) -> Result<Tensor, ShapeError> {
     let s = input.shape();
-    check_global(s, "global_mean_pool")?;
+    global_pool_reference(
+        input,
+        "global_mean_pool",
+        0.0f64,
+        |acc, v| acc + v as f64,
+        |acc| (acc / (s.h * s.w) as f64) as f32,
+    )
+}
+
+/// The references' scan: per image and channel, `acc = step(acc, v)` from `init` over the pixels
+/// in raster order, then `finish(acc)`.
+fn global_pool_reference<A: Copy>(
+    input: TensorView<'_>,
+    op: &'static str,
+    init: A,
+    step: impl Fn(A, f32) -> A,
+    finish: impl Fn(A) -> f32,
+) -> Result<Tensor, ShapeError> {
+    let s = input.shape();
+    check_global(s, op)?;
     let mut out = Tensor::zeros(Nhwc::new(s.n, 1, 1, s.c));
     for n in 0..s.n {
         for c in 0..s.c {
-            let mut acc = 0.0f64;
+            let mut acc = init;
             for y in 0..s.h {
                 for x in 0..s.w {
-                    acc += input.at(n, y, x, c) as f64;
+                    acc = step(acc, input.at(n, y, x, c));
                 }
             }
-            out.data_mut()[n * s.c + c] = (acc / (s.h * s.w) as f64) as f32;
+            out.data_mut()[n * s.c + c] = finish(acc);
         }
     }
     Ok(out)

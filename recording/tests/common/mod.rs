@@ -2,6 +2,8 @@
 //! number, one query, detections after each frame, at a fixed clock.
 #![allow(dead_code)]
 
+pub mod frames;
+
 use std::path::Path;
 
 use sketchgrasp_recording::model::*;
@@ -110,4 +112,17 @@ pub fn write_run(path: &Path, n: u64, options: WriterOptions) -> Vec<std::path::
     )
     .unwrap();
     w.finish().unwrap()
+}
+
+/// What a killed recorder leaves: `n` frames written and flushed, the file abandoned without its
+/// summary. Returns the active file's path.
+pub fn write_killed(path: &Path, n: u64) -> std::path::PathBuf {
+    let mut w = McapWriter::create(path, WriterOptions::default()).unwrap();
+    for seq in 0..n {
+        for part in encode_frame(&frame(seq)) {
+            w.write(&part, T0 + seq, T0 + seq).unwrap();
+        }
+    }
+    w.flush().unwrap();
+    w.abandon().unwrap()
 }

@@ -246,9 +246,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             category: query.category,
             ..Header::default()
         };
-        h.mark_received(Stage::Camera, trigger_ns);
-        h.mark_computed(Stage::Camera);
-        h.mark_published(Stage::Camera);
+        h.mark_stage(Stage::Camera, trigger_ns);
         sample.send()?;
         frames.notify()?;
         Ok(())

@@ -1,11 +1,3 @@
-use clap::Parser;
-
 fn main() -> std::process::ExitCode {
-    match sketchgrasp_camera::run(sketchgrasp_camera::Args::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("[camera] error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    sketchgrasp_service_runtime::service_main("camera", sketchgrasp_camera::run)
 }

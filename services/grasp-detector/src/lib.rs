@@ -18,21 +18,16 @@ use sketchgrasp_detector::FoldedQuery;
 use sketchgrasp_ipc_types::{names, GraspDetections, GraspRect, Header, Stage, MAX_DETECTIONS};
 use sketchgrasp_model::{Nhwc, TensorView};
 use sketchgrasp_service_runtime::{
-    log, mapping_of, now_ns, CommonArgs, Flow, ModelArgs, Runtime, StampExt, Wake,
+    log, mapping_of, now_ns, Flow, NetworkArgs, Runtime, StampExt, Wake,
 };
 
 const NAME: &str = "grasp-detector";
 
+/// image/features + sketch/features -> grasp/detections
 #[derive(clap::Parser, Clone, Debug)]
-#[command(
-    name = "sketchgrasp-grasp-detector",
-    about = "image/features + sketch/features -> grasp/detections"
-)]
 pub struct Args {
     #[command(flatten)]
-    pub common: CommonArgs,
-    #[command(flatten)]
-    pub model: ModelArgs,
+    pub net: NetworkArgs,
     /// Grasps per frame (at most 32).
     #[arg(long, default_value_t = 10)]
     pub top_k: usize,
@@ -93,10 +88,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         Par::rayon(args.threads)
     };
-    let net = args.model.load()?.with_parallelism(par);
+    let net = args.net.model.load()?.with_parallelism(par);
     let channels = net.config().feature_channels();
     let views = net.views();
-    let rt = Runtime::new(&args.common.prefix, args.common.node_name(NAME))?;
+    let rt = Runtime::new(&args.net.common.prefix, args.net.common.node_name(NAME))?;
     let maps = rt.slice_input::<f32>(names::IMAGE_FEATURES)?;
     let sketches = rt.slice_input::<f32>(names::SKETCH_FEATURES)?;
     let out = rt.output::<GraspDetections>(names::GRASP_DETECTIONS)?;
@@ -109,7 +104,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut query: Option<Query> = None;
     let mut held = None;
     let (mut in_place, mut copied, mut frames) = (0u64, 0u64, 0u64);
-    let shm_tag = format!("/dev/shm/{}", args.common.prefix);
+    let shm_tag = format!("/dev/shm/{}", args.net.common.prefix);
     // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
     rt.announce_ready();
     rt.run(&[maps.wait(), sketches.wait()], None, |wake| {
@@ -176,14 +171,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             };
             let mut det = GraspDetections::default();
             for (slot, g) in det.grasps.iter_mut().zip(&grasps) {
-                *slot = GraspRect {
-                    x: g.x,
-                    y: g.y,
-                    w: g.w,
-                    h: g.h,
-                    theta_deg: g.theta_deg,
-                    score: g.score,
-                };
+                *slot = GraspRect::from(*g);
             }
             det.count = grasps.len().min(MAX_DETECTIONS) as u32;
             let sample = out.publisher.loan_uninit()?;
@@ -196,9 +184,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             for stage in [Stage::SketchSource, Stage::SketchEncoder] {
                 *hd.stamp_mut(stage) = *q.header.stamp(stage);
             }
-            hd.mark_received(Stage::GraspDetector, t);
-            hd.mark_computed(Stage::GraspDetector);
-            hd.mark_published(Stage::GraspDetector);
+            hd.mark_stage(Stage::GraspDetector, t);
             sample.send()?;
             out.notify()?;
             Ok(())

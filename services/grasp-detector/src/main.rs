@@ -1,11 +1,3 @@
-use clap::Parser;
-
 fn main() -> std::process::ExitCode {
-    match sketchgrasp_grasp_detector::run(sketchgrasp_grasp_detector::Args::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("[grasp-detector] error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    sketchgrasp_service_runtime::service_main("grasp-detector", sketchgrasp_grasp_detector::run)
 }

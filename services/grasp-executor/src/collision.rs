@@ -216,14 +216,7 @@ mod tests {
         (l.coords.abs() - b.half_extents).map(|x| x.max(0.0)).norm()
     }
 
-    fn k() -> Intrinsics {
-        Intrinsics {
-            fx: 600.0,
-            fy: 600.0,
-            cx: 320.0,
-            cy: 240.0,
-        }
-    }
+    use crate::tests::k;
 
     /// Camera looking straight down at a table 0.7 m away; the tool 3 cm above the table (on a
     /// 3 cm object), approach = camera z, closing = camera x.

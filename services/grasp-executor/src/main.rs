@@ -1,11 +1,3 @@
-use clap::Parser;
-
 fn main() -> std::process::ExitCode {
-    match sketchgrasp_grasp_executor::run(sketchgrasp_grasp_executor::Args::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("[grasp-executor] error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    sketchgrasp_service_runtime::service_main("grasp-executor", sketchgrasp_grasp_executor::run)
 }

@@ -312,14 +312,7 @@ pub fn check_fingers(
 mod tests {
     use super::*;
 
-    fn k() -> Intrinsics {
-        Intrinsics {
-            fx: 600.0,
-            fy: 600.0,
-            cx: 320.0,
-            cy: 240.0,
-        }
-    }
+    use crate::tests::k;
 
     #[test]
     fn centre_grasp_on_a_flat_plane_lands_below_the_camera() {

@@ -16,22 +16,15 @@ use sketchgrasp_detector::network::normalize_views_into;
 use sketchgrasp_detector::resize::{check_fitted, fit_frame, input_size_for};
 use sketchgrasp_ipc_types::{names, split_frame, Header, Stage, TensorMeta};
 use sketchgrasp_model::{Nhwc, Tensor, TensorView, TensorViewMut};
-use sketchgrasp_service_runtime::{
-    log, now_ns, CommonArgs, Flow, ModelArgs, Runtime, StampExt, Wake,
-};
+use sketchgrasp_service_runtime::{log, now_ns, Flow, NetworkArgs, Runtime, StampExt, Wake};
 
 const NAME: &str = "image-encoder";
 
+/// camera/frame -> image/features
 #[derive(clap::Parser, Clone, Debug)]
-#[command(
-    name = "sketchgrasp-image-encoder",
-    about = "camera/frame -> image/features"
-)]
 pub struct Args {
     #[command(flatten)]
-    pub common: CommonArgs,
-    #[command(flatten)]
-    pub model: ModelArgs,
+    pub net: NetworkArgs,
     /// Largest network input the shared memory is sized for (never less than the model's input
     /// size, the default; frames are resized to the input width, so only a taller aspect ratio
     /// needs more).
@@ -61,7 +54,7 @@ pub fn check_frame(h: &Header, payload_len: usize) -> anyhow::Result<(usize, usi
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let net = args.model.load()?;
+    let net = args.net.model.load()?;
     let cfg = net.config().clone();
     let stride = cfg.trunk.stride();
     let channels = cfg.feature_channels();
@@ -75,7 +68,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         Par::rayon(args.threads)
     };
-    let rt = Runtime::new(&args.common.prefix, args.common.node_name(NAME))?;
+    let rt = Runtime::new(&args.net.common.prefix, args.net.common.node_name(NAME))?;
     let frames = rt.slice_input::<u8>(names::CAMERA_FRAME)?;
     let out = rt.slice_output::<f32>(names::IMAGE_FEATURES, max_len)?;
     log!(
@@ -154,9 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 channels: out_shape.c as u32,
                 stride: stride as u32,
             };
-            hd.mark_received(Stage::ImageEncoder, t);
-            hd.mark_computed(Stage::ImageEncoder);
-            hd.mark_published(Stage::ImageEncoder);
+            hd.mark_stage(Stage::ImageEncoder, t);
             sample.send()?;
             out.notify()?;
             Ok(())

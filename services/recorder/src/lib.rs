@@ -65,11 +65,8 @@ pub struct RecordArgs {
     pub split_duration: Option<f64>,
 }
 
+/// Records pipeline services into an MCAP file
 #[derive(clap::Parser, Clone, Debug)]
-#[command(
-    name = "sketchgrasp-recorder",
-    about = "Records pipeline services into an MCAP file"
-)]
 pub struct Args {
     /// iceoryx2 prefix of the run to record.
     #[arg(long)]
@@ -377,17 +374,25 @@ pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
     // Named at the first outcome too: then every stage is alive, and a run shorter than a tick
     // still gets its processes.
     let mut named = false;
+    // A frame means nothing without the query it was taken under: when both wait, the query is
+    // written first, so a replay never meets a frame before its query.
+    let query_port = ports.iter().position(|p| matches!(p, Port::Query(_)));
     let exit = rt.run(&attachments, Some(flush_every), |wake| {
         let result = match wake {
-            Wake::Input(i) => record(&ports[i], &mut writer).and_then(|()| {
-                if !with_stats || named || !matches!(ports[i], Port::Outcome(_)) {
-                    return Ok(());
-                }
-                named = true;
-                let p = processes_of(&mut sampler, &args.prefix);
-                let now = clock.now();
-                Ok(writer.write(&stats::encode_processes(&p), now, now)?)
-            }),
+            Wake::Input(i) => query_port
+                .filter(|&q| q != i)
+                .into_iter()
+                .chain([i])
+                .try_for_each(|p| record(&ports[p], &mut writer))
+                .and_then(|()| {
+                    if !with_stats || named || !matches!(ports[i], Port::Outcome(_)) {
+                        return Ok(());
+                    }
+                    named = true;
+                    let p = processes_of(&mut sampler, &args.prefix);
+                    let now = clock.now();
+                    Ok(writer.write(&stats::encode_processes(&p), now, now)?)
+                }),
             Wake::Tick => {
                 let mut r = Ok(());
                 if with_stats {
@@ -416,8 +421,8 @@ pub fn run(args: &Args) -> anyhow::Result<Vec<PathBuf>> {
     }
     // A stop signal can land while samples wait in the queues (the graph stops all at once, right
     // after the last outcome): record them too.
-    for port in &ports {
-        record(port, &mut writer)?;
+    for i in query_port.into_iter().chain(0..ports.len()) {
+        record(&ports[i], &mut writer)?;
     }
     // A run shorter than a tick still names its processes once.
     if with_stats {

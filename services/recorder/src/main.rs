@@ -1,16 +1,10 @@
-use clap::Parser;
+//! The recorder as its own process; `sketchgrasp record` runs the same code.
 
 fn main() -> std::process::ExitCode {
-    match sketchgrasp_recorder::run(&sketchgrasp_recorder::Args::parse()) {
-        Ok(files) => {
-            for f in files {
-                println!("[recorder] wrote {}", f.display());
-            }
-            std::process::ExitCode::SUCCESS
+    sketchgrasp_service_runtime::service_main("recorder", |args: sketchgrasp_recorder::Args| {
+        for f in sketchgrasp_recorder::run(&args)? {
+            println!("[recorder] wrote {}", f.display());
         }
-        Err(e) => {
-            eprintln!("[recorder] error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+        Ok(())
+    })
 }

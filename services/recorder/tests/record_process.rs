@@ -12,6 +12,10 @@ use sketchgrasp_recording::reader::{Health, Recording};
 use sketchgrasp_recording::schemas::*;
 use sketchgrasp_service_runtime::Runtime;
 
+#[path = "../../../recording/tests/common/frames.rs"]
+mod frames;
+use frames::FrameAssembler;
+
 const WATCHDOG: Duration = Duration::from_secs(120);
 
 fn header(seq: u64) -> ipc::Header {
@@ -148,33 +152,19 @@ fn records_until_sigint_and_finishes_the_file() {
     assert_eq!(count(TOPIC_ANNOTATIONS), 0, "detections were not selected");
 
     // What was recorded is exactly what was sent.
-    let mut parts = std::collections::HashMap::new();
+    let mut assembler = FrameAssembler::default();
     let mut frames_seen = 0;
     for m in rec.messages().unwrap() {
         let m = m.unwrap();
-        match m.channel.topic.as_str() {
-            TOPIC_COLOR | TOPIC_DEPTH | TOPIC_CALIBRATION => {
-                parts.insert(m.channel.topic.clone(), m.data.into_owned());
-            }
-            TOPIC_FRAME_HEADER => {
-                let f = decode_frame(&FrameParts {
-                    color: &parts[TOPIC_COLOR],
-                    depth: &parts[TOPIC_DEPTH],
-                    calibration: &parts[TOPIC_CALIBRATION],
-                    header: &m.data,
-                })
-                .unwrap();
-                let seq = f.header.seq;
-                let mut payload = vec![0u8; convert::frame_payload_len(&f)];
-                let h = convert::frame_to_ipc(&f, &mut payload).unwrap();
-                assert_eq!((h, payload), (header(seq), frame_payload(seq)));
-                frames_seen += 1;
-            }
-            TOPIC_SKETCH_QUERY => {
-                let (h, q) = convert::query_to_ipc(&decode_query(&m.data).unwrap()).unwrap();
-                assert_eq!((h, q), (header(0), query));
-            }
-            _ => {}
+        if let Some(f) = assembler.push(&m.channel.topic, &m.data) {
+            let seq = f.header.seq;
+            let mut payload = vec![0u8; convert::frame_payload_len(&f)];
+            let h = convert::frame_to_ipc(&f, &mut payload).unwrap();
+            assert_eq!((h, payload), (header(seq), frame_payload(seq)));
+            frames_seen += 1;
+        } else if m.channel.topic == TOPIC_SKETCH_QUERY {
+            let (h, q) = convert::query_to_ipc(&decode_query(&m.data).unwrap()).unwrap();
+            assert_eq!((h, q), (header(0), query));
         }
     }
     assert_eq!(frames_seen, 2);

@@ -76,3 +76,27 @@ impl ModelArgs {
         }
     }
 }
+
+/// The flags of a service that runs the network: its run and node, and which model.
+#[derive(clap::Args, Clone, Debug)]
+pub struct NetworkArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+/// A service binary's whole `main`: parses its flags, runs it, and turns an error into one line on
+/// stderr (`[name] error: …` with its causes) and exit status 1.
+pub fn service_main<A: clap::Parser>(
+    name: &str,
+    run: impl FnOnce(A) -> anyhow::Result<()>,
+) -> std::process::ExitCode {
+    match run(A::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("[{name}] error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -31,17 +31,21 @@ use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use sketchgrasp_ipc_types::{self as types, Header, Qos};
+use sketchgrasp_ipc_types::{self as types, Header};
 
 pub mod args;
+mod leftovers;
+mod ports;
 
-pub use args::{CommonArgs, ModelArgs, ModelLoadError};
+pub use args::{service_main, CommonArgs, ModelArgs, ModelLoadError, NetworkArgs};
 pub use iceoryx2;
+pub use leftovers::{
+    mapping_of, remove_run_leftovers, remove_run_leftovers_if_unused, run_leftovers,
+};
+pub use ports::{Input, Output};
 pub use sketchgrasp_ipc_types;
 
 /// Every payload is aligned to this, so that tensors and the frame's u16 depth plane can be
@@ -164,126 +168,6 @@ pub fn config_for_prefix(prefix: &str) -> Result<Config, RuntimeError> {
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|_| RuntimeError::BadPrefix(prefix.into()))?;
     Ok(config)
-}
-
-/// An event-service builder with the pipeline's sizing.
-fn open_event(
-    node: &Node<ipc::Service>,
-    service: &str,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError> {
-    let name = service_name(service)?;
-    node.service_builder(&name)
-        .event()
-        .max_notifiers(types::EVENT_MAX_NOTIFIERS)
-        .max_listeners(types::EVENT_MAX_LISTENERS)
-        .event_id_max_value(types::EVENT_ID_MAX)
-        .notifier_dead_event(EventId::new(types::EVENT_PEER_DEAD))
-        .open_or_create()
-        .map_err(|e| RuntimeError::Service {
-            service: format!("{service} (event)"),
-            detail: format!("{e:?}"),
-        })
-}
-
-fn service_name(service: &str) -> Result<ServiceName, RuntimeError> {
-    ServiceName::new(service).map_err(|_| RuntimeError::BadServiceName(service.to_string()))
-}
-
-fn qos_of(service: &str) -> Result<Qos, RuntimeError> {
-    types::qos(service).ok_or_else(|| RuntimeError::UnknownService(service.to_string()))
-}
-
-macro_rules! pubsub_builder {
-    ($node:expr, $service:expr, $payload:ty) => {{
-        let qos = qos_of($service)?;
-        let name = service_name($service)?;
-        let factory = $node
-            .service_builder(&name)
-            .publish_subscribe::<$payload>()
-            .user_header::<Header>()
-            .payload_alignment(Alignment::new(PAYLOAD_ALIGNMENT).expect("64 is a power of two"))
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .subscriber_max_buffer_size(qos.buffer)
-            .subscriber_max_borrowed_samples(qos.borrowed)
-            .history_size(qos.history)
-            .enable_safe_overflow(qos.safe_overflow)
-            .open_or_create()
-            .map_err(|e| RuntimeError::Service {
-                service: $service.to_string(),
-                detail: format!("{e:?}"),
-            })?;
-        (factory, qos)
-    }};
-}
-
-/// A publisher and the notifier that wakes its subscribers.
-pub struct Output<P: Debug + IceoryxSend + ?Sized + 'static> {
-    pub publisher: Rc<Publisher<ipc::Service, P, Header>>,
-    pub notifier: Rc<Notifier<ipc::Service>>,
-    pub service: &'static str,
-}
-
-impl<P: Debug + IceoryxSend + ?Sized> Output<P> {
-    /// Wakes the subscribers; call after every `send()`.
-    pub fn notify(&self) -> Result<(), RuntimeError> {
-        self.notifier
-            .notify_with_custom_event_id(EventId::new(types::EVENT_SAMPLE))
-            .map(|_| ())
-            .map_err(|e| RuntimeError::Io {
-                service: self.service.to_string(),
-                what: "notify",
-                detail: format!("{e:?}"),
-            })
-    }
-}
-
-/// A subscriber and the listener that says when it has samples.
-pub struct Input<P: Debug + IceoryxSend + ?Sized + 'static> {
-    pub subscriber: Subscriber<ipc::Service, P, Header>,
-    pub listener: Listener<ipc::Service>,
-    pub service: &'static str,
-}
-
-impl<P: Debug + IceoryxSend + ?Sized> Input<P> {
-    /// This input as a WaitSet attachment without a deadline.
-    pub fn wait(&self) -> Attach<'_> {
-        Attach {
-            listener: &self.listener,
-            deadline: None,
-        }
-    }
-    /// This input as a WaitSet attachment that also wakes when nothing came for `deadline`.
-    pub fn wait_with_deadline(&self, deadline: Duration) -> Attach<'_> {
-        Attach {
-            listener: &self.listener,
-            deadline: Some(deadline),
-        }
-    }
-}
-
-impl<P: Debug + ZeroCopySend + Copy + 'static> Input<P> {
-    /// Drains the subscriber and returns a copy of the newest sample (header and payload), or
-    /// `None` when nothing waits. Each sample is released before the next is received, so this
-    /// works with one borrowed sample per subscriber; holding the previous sample while asking
-    /// for the next fails with `ExceedsMaxBorrows` once two samples wait (a restarted
-    /// subscriber finds the history sample and the newest one).
-    pub fn receive_newest(&self) -> Result<Option<(Header, P)>, RuntimeError> {
-        let mut newest = None;
-        loop {
-            match self.subscriber.receive() {
-                Ok(Some(s)) => newest = Some((*s.user_header(), *s.payload())),
-                Ok(None) => return Ok(newest),
-                Err(e) => {
-                    return Err(RuntimeError::Io {
-                        service: self.service.to_string(),
-                        what: "receive",
-                        detail: format!("{e:?}"),
-                    })
-                }
-            }
-        }
-    }
 }
 
 /// A listener the loop waits on, with an optional deadline.
@@ -416,102 +300,6 @@ impl Runtime {
         &self.name
     }
 
-    /// A publisher of a fixed-size payload.
-    pub fn output<P: Debug + ZeroCopySend + 'static>(
-        &self,
-        service: &'static str,
-    ) -> Result<Output<P>, RuntimeError> {
-        let (factory, qos) = pubsub_builder!(self.node, service, P);
-        let publisher = factory
-            .publisher_builder()
-            .max_loaned_samples(qos.loaned)
-            .create()
-            .map_err(|e| port_err(service, "publisher", e))?;
-        let notifier = open_event(&self.node, service)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err(service, "notifier", e))?;
-        let out = Output {
-            publisher: Rc::new(publisher),
-            notifier: Rc::new(notifier),
-            service,
-        };
-        self.register(&out);
-        Ok(out)
-    }
-
-    /// A publisher of a slice payload, every slot statically allocated at `max_len` elements:
-    /// the shared memory is sized once, on purpose, and never reallocated.
-    pub fn slice_output<E: Debug + ZeroCopySend + 'static>(
-        &self,
-        service: &'static str,
-        max_len: usize,
-    ) -> Result<Output<[E]>, RuntimeError> {
-        let (factory, qos) = pubsub_builder!(self.node, service, [E]);
-        let publisher = factory
-            .publisher_builder()
-            .max_loaned_samples(qos.loaned)
-            .initial_max_slice_len(max_len.max(1))
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .map_err(|e| port_err(service, "publisher", e))?;
-        let notifier = open_event(&self.node, service)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err(service, "notifier", e))?;
-        let out = Output {
-            publisher: Rc::new(publisher),
-            notifier: Rc::new(notifier),
-            service,
-        };
-        self.register(&out);
-        Ok(out)
-    }
-
-    /// A subscriber of a fixed-size payload.
-    pub fn input<P: Debug + ZeroCopySend + 'static>(
-        &self,
-        service: &'static str,
-    ) -> Result<Input<P>, RuntimeError> {
-        let (factory, qos) = pubsub_builder!(self.node, service, P);
-        let subscriber = factory
-            .subscriber_builder()
-            .buffer_size(qos.buffer)
-            .create()
-            .map_err(|e| port_err(service, "subscriber", e))?;
-        let listener = open_event(&self.node, service)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err(service, "listener", e))?;
-        Ok(Input {
-            subscriber,
-            listener,
-            service,
-        })
-    }
-
-    /// A subscriber of a slice payload.
-    pub fn slice_input<E: Debug + ZeroCopySend + 'static>(
-        &self,
-        service: &'static str,
-    ) -> Result<Input<[E]>, RuntimeError> {
-        let (factory, qos) = pubsub_builder!(self.node, service, [E]);
-        let subscriber = factory
-            .subscriber_builder()
-            .buffer_size(qos.buffer)
-            .create()
-            .map_err(|e| port_err(service, "subscriber", e))?;
-        let listener = open_event(&self.node, service)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err(service, "listener", e))?;
-        Ok(Input {
-            subscriber,
-            listener,
-            service,
-        })
-    }
-
     /// Waits on the attachments (and an optional interval) and calls `on_wake` for each event,
     /// until the callback says stop or SIGINT/SIGTERM arrives. Each listener is drained before
     /// its callback runs, so a callback only has to drain its subscriber.
@@ -614,109 +402,18 @@ impl Runtime {
     }
 }
 
-fn port_err(service: &str, port: &'static str, e: impl Debug) -> RuntimeError {
-    RuntimeError::Port {
-        service: service.to_string(),
-        port,
-        detail: format!("{e:?}"),
-    }
-}
-
-/// Removes what outlives every process of a run: iceoryx2 keeps one persistent node-counter
-/// segment per prefix. Call only after all of the run's processes have exited.
-pub fn remove_run_leftovers(prefix: &str) -> Result<(), RuntimeError> {
-    let config = config_for_prefix(prefix)?;
-    // SAFETY: the caller guarantees that no process of this prefix is still running, which is
-    // the one requirement of removing the global management segment.
-    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }.map_err(
-        |e| RuntimeError::Io {
-            service: prefix.to_string(),
-            what: "removing the run's management segment",
-            detail: format!("{e:?}"),
-        },
-    )?;
-    Ok(())
-}
-
-/// [`remove_run_leftovers`] for a process that joined a run (a recorder, a replayer): removes
-/// the management segment only when no node of the prefix is alive (dead ones are cleaned
-/// first), so the last process of a run leaves nothing behind. Returns whether it removed it.
-pub fn remove_run_leftovers_if_unused(prefix: &str) -> Result<bool, RuntimeError> {
-    let config = config_for_prefix(prefix)?;
-    let mut alive = 0usize;
-    let listed = Node::<ipc::Service>::list(&config, |state| {
-        match state {
-            NodeState::Dead(view) => {
-                if view.try_remove_stale_resources().is_err() {
-                    alive += 1; // not cleaned: treat as in use
-                }
-            }
-            _ => alive += 1,
-        }
-        CallbackProgression::Continue
-    });
-    if listed.is_err() || alive > 0 {
-        return Ok(false);
-    }
-    remove_run_leftovers(prefix)?;
-    Ok(true)
-}
-
-/// Files of a run still on disk: shared memory in `/dev/shm` and iceoryx2's node and service
-/// directories, matched by the run's prefix. Empty after a clean shutdown.
-pub fn run_leftovers(prefix: &str) -> Vec<std::path::PathBuf> {
-    let root = std::path::PathBuf::from(Config::default().global.root_path().to_string());
-    let mut dirs = vec![std::path::PathBuf::from("/dev/shm"), root.clone()];
-    for sub in ["nodes", "services"] {
-        dirs.push(root.join(sub));
-    }
-    let mut found = Vec::new();
-    let mut stack = dirs;
-    while let Some(dir) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            let path = entry.path();
-            let name = entry.file_name().to_string_lossy().into_owned();
-            if name.starts_with(prefix) || name.contains(prefix) {
-                found.push(path.clone());
-            }
-            if path.is_dir() && !dir.starts_with("/dev/shm") {
-                stack.push(path);
-            }
-        }
-    }
-    found
-}
-
-/// Where a pointer lives: the path of the mapping in `/proc/self/maps` that contains it (the
-/// shared-memory file for a sample read in place; `None` for anonymous memory such as the heap).
-/// This is how the detector proves it reads Fc where the image encoder wrote it.
-pub fn mapping_of(ptr: *const u8) -> Option<String> {
-    let addr = ptr as usize;
-    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
-    for line in maps.lines() {
-        let mut parts = line.split_whitespace();
-        let range = parts.next()?;
-        let (lo, hi) = range.split_once('-')?;
-        let (lo, hi) = (
-            usize::from_str_radix(lo, 16).ok()?,
-            usize::from_str_radix(hi, 16).ok()?,
-        );
-        if (lo..hi).contains(&addr) {
-            let path = parts.nth(4).map(str::to_string);
-            return path.filter(|p| !p.is_empty());
-        }
-    }
-    None
-}
-
 /// Stamp helpers for the three boundaries of one stage.
 pub trait StampExt {
     fn mark_received(&mut self, stage: types::Stage, t_ns: u64);
     fn mark_computed(&mut self, stage: types::Stage);
     fn mark_published(&mut self, stage: types::Stage);
+    /// All three for a stage that publishes as soon as it has computed: received at `t_ns`,
+    /// computed, then published, in that order.
+    fn mark_stage(&mut self, stage: types::Stage, t_ns: u64) {
+        self.mark_received(stage, t_ns);
+        self.mark_computed(stage);
+        self.mark_published(stage);
+    }
 }
 
 impl StampExt for Header {
@@ -816,7 +513,7 @@ mod tests {
         let rt = Runtime::new(&prefix, "test").unwrap();
         let out = rt.output::<SketchQuery>(names::SKETCH_QUERY).unwrap();
         let inp = rt.input::<SketchQuery>(names::SKETCH_QUERY).unwrap();
-        assert_eq!(qos_of(names::SKETCH_QUERY).unwrap().borrowed, 1);
+        assert_eq!(ports::qos_of(names::SKETCH_QUERY).unwrap().borrowed, 1);
         for id in 1..=3u64 {
             let mut s = out.publisher.loan_uninit().unwrap();
             s.user_header_mut().seq = id;

@@ -8,23 +8,16 @@
 
 use anyhow::Context;
 use sketchgrasp_ipc_types::{names, Header, SketchQuery, Stage, TensorMeta};
-use sketchgrasp_service_runtime::{
-    log, now_ns, CommonArgs, Flow, ModelArgs, Runtime, StampExt, Wake,
-};
+use sketchgrasp_service_runtime::{log, now_ns, Flow, NetworkArgs, Runtime, StampExt, Wake};
 use sketchgrasp_sketch::{Sketch, Stroke};
 
 const NAME: &str = "sketch-encoder";
 
+/// sketch/query -> sketch/features
 #[derive(clap::Parser, Clone, Debug)]
-#[command(
-    name = "sketchgrasp-sketch-encoder",
-    about = "sketch/query -> sketch/features"
-)]
 pub struct Args {
     #[command(flatten)]
-    pub common: CommonArgs,
-    #[command(flatten)]
-    pub model: ModelArgs,
+    pub net: NetworkArgs,
 }
 
 /// Turns a query message (untrusted) into a sketch the encoder accepts.
@@ -39,9 +32,9 @@ pub fn query_to_sketch(q: &SketchQuery) -> anyhow::Result<Sketch> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let net = args.model.load()?;
+    let net = args.net.model.load()?;
     let channels = net.config().feature_channels();
-    let rt = Runtime::new(&args.common.prefix, args.common.node_name(NAME))?;
+    let rt = Runtime::new(&args.net.common.prefix, args.net.common.node_name(NAME))?;
     let queries = rt.input::<SketchQuery>(names::SKETCH_QUERY)?;
     let out = rt.slice_output::<f32>(names::SKETCH_FEATURES, channels)?;
     log!(NAME, "sketch-encoder ready (C = {channels})");
@@ -81,9 +74,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 channels: channels as u32,
                 stride: 0,
             };
-            h.mark_received(Stage::SketchEncoder, t);
-            h.mark_computed(Stage::SketchEncoder);
-            h.mark_published(Stage::SketchEncoder);
+            h.mark_stage(Stage::SketchEncoder, t);
             s.send()?;
             out.notify()?;
             Ok(())

@@ -306,9 +306,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             category: q.category,
             ..Header::default()
         };
-        h.mark_received(Stage::SketchSource, now_ns());
-        h.mark_computed(Stage::SketchSource);
-        h.mark_published(Stage::SketchSource);
+        h.mark_stage(Stage::SketchSource, now_ns());
         let sample = sample.write_payload(q);
         sample.send()?;
         out.notify()?;

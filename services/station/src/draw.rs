@@ -4,15 +4,7 @@ use sketchgrasp_ipc_types::GraspRect;
 
 /// The four corners in image pixels, in order around the rectangle: the model's own rule.
 pub fn corners(g: &GraspRect) -> [[f32; 2]; 4] {
-    sketchgrasp_model::grasp::Grasp {
-        x: g.x,
-        y: g.y,
-        w: g.w,
-        h: g.h,
-        theta_deg: g.theta_deg,
-        score: g.score,
-    }
-    .corners()
+    sketchgrasp_model::grasp::Grasp::from(*g).corners()
 }
 
 /// Outlines `g` in `color`, `thickness` pixels wide; parts outside the image are clipped.

@@ -139,18 +139,7 @@ impl Fox {
         if self.annotations.has_sinks() {
             let det = model::Detections {
                 header: convert::header_from_ipc(&view.frame.header),
-                grasps: view
-                    .grasps
-                    .iter()
-                    .map(|g| model::Grasp {
-                        x: g.x,
-                        y: g.y,
-                        w: g.w,
-                        h: g.h,
-                        theta_deg: g.theta_deg,
-                        score: g.score,
-                    })
-                    .collect(),
+                grasps: view.grasps.iter().map(|&g| model::Grasp::from(g)).collect(),
             };
             let [annotations, _] = schemas::encode_detections(&det);
             self.annotations.log(&annotations.data);

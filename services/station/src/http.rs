@@ -143,13 +143,14 @@ pub async fn serve(listener: TcpListener, ctx: Arc<Ctx>, mut stop: watch::Receiv
     }
 }
 
-struct Request {
-    method: String,
-    path: String,
-    query: String,
-    headers: Vec<(String, String)>,
+/// A parsed request head.
+pub struct Request {
+    pub method: String,
+    pub path: String,
+    pub query: String,
+    pub headers: Vec<(String, String)>,
     /// Bytes read past the head.
-    rest: Vec<u8>,
+    pub rest: Vec<u8>,
 }
 
 impl Request {
@@ -178,10 +179,11 @@ impl Request {
     }
 }
 
-struct Response {
-    status: u16,
-    content_type: &'static str,
-    body: Vec<u8>,
+/// A response to send: status, content type, body.
+pub struct Response {
+    pub status: u16,
+    pub content_type: &'static str,
+    pub body: Vec<u8>,
 }
 
 impl Response {
@@ -255,12 +257,17 @@ async fn read_head(stream: &mut TcpStream) -> Result<Request, Option<Response>> 
         };
         buf.extend_from_slice(&chunk[..n]);
     };
-    let head = String::from_utf8_lossy(&buf[..end]).into_owned();
-    let rest = buf[end + 4..].to_vec();
+    parse_head(&buf[..end], buf[end + 4..].to_vec()).map_err(Some)
+}
+
+/// Parses a request head (everything before the blank line; `rest` is what came after it) into
+/// a [`Request`], or the 400 response that refuses it. Untrusted bytes: never panics.
+pub fn parse_head(head: &[u8], rest: Vec<u8>) -> Result<Request, Response> {
+    let head = String::from_utf8_lossy(head);
     let mut lines = head.split("\r\n");
     let mut first = lines.next().unwrap_or_default().split(' ');
     let (Some(method), Some(target)) = (first.next(), first.next()) else {
-        return Err(Some(Response::error(400, "malformed request line")));
+        return Err(Response::error(400, "malformed request line"));
     };
     let (path, query) = target.split_once('?').unwrap_or((target, ""));
     let headers = lines

@@ -44,11 +44,8 @@ const NAME: &str = "station";
 /// How often the publisher looks for posted sketches (the most a send waits).
 const PUBLISH_TICK_MS: u64 = 10;
 
+/// The operator's page and the Foxglove live view; posts sketch/query
 #[derive(clap::Parser, Clone, Debug)]
-#[command(
-    name = "sketchgrasp-station",
-    about = "The operator's page and the Foxglove live view; posts sketch/query"
-)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
@@ -67,7 +64,7 @@ pub struct Args {
 }
 
 /// 128 random bits from the kernel, as hex.
-fn random_token() -> anyhow::Result<String> {
+pub fn random_token() -> anyhow::Result<String> {
     use std::io::Read;
     let mut bytes = [0u8; 16];
     std::fs::File::open("/dev/urandom")
@@ -136,9 +133,7 @@ fn publisher(
                 category: q.category,
                 ..Header::default()
             };
-            h.mark_received(Stage::SketchSource, now_ns());
-            h.mark_computed(Stage::SketchSource);
-            h.mark_published(Stage::SketchSource);
+            h.mark_stage(Stage::SketchSource, now_ns());
             let sent_ns = h.stamp(Stage::SketchSource).published_ns;
             sample.write_payload(q).send()?;
             out.notify()?;

@@ -1,11 +1,3 @@
-use clap::Parser;
-
 fn main() -> std::process::ExitCode {
-    match sketchgrasp_station::run(sketchgrasp_station::Args::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("[station] error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    sketchgrasp_service_runtime::service_main("station", sketchgrasp_station::run)
 }

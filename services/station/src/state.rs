@@ -114,17 +114,6 @@ pub struct Outcome {
     pub grasped_category: String,
 }
 
-pub fn status_name(s: u32) -> &'static str {
-    match s {
-        outcome_status::HIT => "hit",
-        outcome_status::MISS => "miss",
-        outcome_status::NO_GRASP => "no grasp",
-        outcome_status::REJECTED => "rejected",
-        outcome_status::UNJUDGED => "unjudged",
-        _ => "unknown",
-    }
-}
-
 /// Everything the page shows. `version` grows with every change the page should see.
 #[derive(Debug, Default)]
 pub struct State {
@@ -253,7 +242,7 @@ impl State {
             json!({
                 "seq": o.seq,
                 "query_id": o.query_id,
-                "status": status_name(o.status),
+                "status": outcome_status::name(o.status),
                 "grasped_category": o.grasped_category,
             })
         });

@@ -14,24 +14,12 @@ fn main() -> std::process::ExitCode {
     }
     argv[0] = format!("sketchgrasp-{name}");
     let result = match name.as_str() {
-        "camera" => sketchgrasp_camera::Args::try_parse_from(&argv)
-            .map_err(anyhow::Error::from)
-            .and_then(sketchgrasp_camera::run),
-        "sketch-source" => sketchgrasp_sketch_source::Args::try_parse_from(&argv)
-            .map_err(anyhow::Error::from)
-            .and_then(sketchgrasp_sketch_source::run),
-        "sketch-encoder" => sketchgrasp_sketch_encoder::Args::try_parse_from(&argv)
-            .map_err(anyhow::Error::from)
-            .and_then(sketchgrasp_sketch_encoder::run),
-        "image-encoder" => sketchgrasp_image_encoder::Args::try_parse_from(&argv)
-            .map_err(anyhow::Error::from)
-            .and_then(sketchgrasp_image_encoder::run),
-        "grasp-detector" => sketchgrasp_grasp_detector::Args::try_parse_from(&argv)
-            .map_err(anyhow::Error::from)
-            .and_then(sketchgrasp_grasp_detector::run),
-        "grasp-executor" => sketchgrasp_grasp_executor::Args::try_parse_from(&argv)
-            .map_err(anyhow::Error::from)
-            .and_then(sketchgrasp_grasp_executor::run),
+        "camera" => parse_and_run(&argv, sketchgrasp_camera::run),
+        "sketch-source" => parse_and_run(&argv, sketchgrasp_sketch_source::run),
+        "sketch-encoder" => parse_and_run(&argv, sketchgrasp_sketch_encoder::run),
+        "image-encoder" => parse_and_run(&argv, sketchgrasp_image_encoder::run),
+        "grasp-detector" => parse_and_run(&argv, sketchgrasp_grasp_detector::run),
+        "grasp-executor" => parse_and_run(&argv, sketchgrasp_grasp_executor::run),
         other => Err(anyhow::anyhow!("unknown service {other:?}")),
     };
     match result {
@@ -41,6 +29,16 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// Parses `argv` as a service's arguments and runs the service.
+fn parse_and_run<A: Parser>(
+    argv: &[String],
+    run: fn(A) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    A::try_parse_from(argv)
+        .map_err(anyhow::Error::from)
+        .and_then(run)
 }
 
 /// Runs a graph until SIGINT/SIGTERM (or it ends), printing lifecycle events and node output.

@@ -282,14 +282,14 @@ impl Network {
         let rh = &self.config.roi_head;
         let (p, r) = (rh.pool_size, rh.reduce_channels);
         let n = rois.len();
-        let taps = std::sync::Arc::new(crate::roi_align::RoiTaps::new(
-            rois,
+        let align = crate::boxes::RoiAlign {
             fh,
             fw,
-            1.0 / self.config.trunk.stride() as f32,
-            p,
-            rh.sampling_ratio,
-        ));
+            spatial_scale: 1.0 / self.config.trunk.stride() as f32,
+            pool: p,
+            sampling: rh.sampling_ratio,
+        };
+        let taps = std::sync::Arc::new(crate::roi_align::RoiTaps::new(rois, align));
         let pooled = taps
             .pool(feats)?
             .broadcast_add(self.w("roi_head.reduce.bias")?)?

@@ -49,30 +49,25 @@ impl Params {
             name: name.to_string(),
             why,
         };
-        for (name, var) in &self.vars {
+        // The tensor named `name`, of shape `dims`.
+        let get = |name: &str, dims: &[usize]| -> Result<&Tensor> {
             let t = tensors
                 .get(name)
                 .ok_or_else(|| bad(name, "missing".into()))?;
-            if t.dims() != var.dims() {
+            if t.dims() != dims {
                 return Err(bad(
                     name,
-                    format!("shape {:?}, expected {:?}", t.dims(), var.dims()),
+                    format!("shape {:?}, expected {:?}", t.dims(), dims),
                 ));
             }
-            var.set(&t.to_dtype(DType::F32)?)?;
+            Ok(t)
+        };
+        for (name, var) in &self.vars {
+            var.set(&get(name, var.dims())?.to_dtype(DType::F32)?)?;
         }
         let mut stats = self.stats.borrow_mut();
         for (name, s) in stats.iter_mut() {
-            let t = tensors
-                .get(name)
-                .ok_or_else(|| bad(name, "missing".into()))?;
-            if t.dims() != s.dims() {
-                return Err(bad(
-                    name,
-                    format!("shape {:?}, expected {:?}", t.dims(), s.dims()),
-                ));
-            }
-            *s = t.to_dtype(DType::F32)?;
+            *s = get(name, s.dims())?.to_dtype(DType::F32)?;
         }
         Ok(())
     }
