@@ -103,7 +103,8 @@ pub use run::{
     StopReason,
 };
 pub use shm::{
-    clean_stale_resources, config_for_prefix, remove_run_leftovers_if_unused, StaleReport,
+    clean_stale_resources, config_for_prefix, remove_invisible_nodes,
+    remove_run_leftovers_if_unused, StaleReport,
 };
 pub use signals::shutdown_on_termination_signals;
 pub use spec::RestartPolicy;

@@ -80,6 +80,7 @@ pub fn remove_run_leftovers_if_unused(prefix: &str) -> Result<bool, StartError> 
         return Ok(false);
     }
     let config = config_for_prefix(prefix)?;
+    remove_invisible_nodes(prefix);
     // SAFETY: no node of this prefix is alive (just listed); a node created between the listing
     // and this call would only see its node counter start again.
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }.map_err(|e| {
@@ -88,4 +89,56 @@ pub fn remove_run_leftovers_if_unused(prefix: &str) -> Result<bool, StartError> 
             message: format!("removing the management segment: {e:?}"),
         }
     })
+}
+
+/// Removes the files of the prefix's nodes that iceoryx2 can no longer see, and returns how many
+/// nodes they were: a node directory without its `.details` file, with that node's monitor
+/// files. iceoryx2 lists nodes by their details, so nothing would ever clean these up. Seen after
+/// repeated kill -9 under the launcher, where several processes clean the same dead node (ours,
+/// and iceoryx2's own cleanup on every node's creation and destruction): one node's monitor and
+/// a port tag were left. Call only when no node of the prefix is alive.
+pub fn remove_invisible_nodes(prefix: &str) -> usize {
+    let config = Config::default();
+    let nodes = std::path::PathBuf::from(config.global.root_path().to_string())
+        .join(config.global.node.directory.to_string());
+    let suffix = config.global.node.static_config_suffix.to_string();
+    let mut removed = 0;
+    let Ok(dirs) = std::fs::read_dir(&nodes) else {
+        return 0;
+    };
+    for dir in dirs.flatten().filter(|d| d.path().is_dir()) {
+        let Ok(entries) = std::fs::read_dir(dir.path()) else {
+            continue;
+        };
+        let ours: Vec<_> = entries
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+            .collect();
+        let visible = ours
+            .iter()
+            .any(|e| e.file_name().to_string_lossy().ends_with(&suffix));
+        if ours.is_empty() || visible {
+            continue;
+        }
+        for e in &ours {
+            let _ = std::fs::remove_file(e.path());
+        }
+        // Emptied: nothing else is in it.
+        let _ = std::fs::remove_dir(dir.path());
+        let monitor = format!("{prefix}{}", dir.file_name().to_string_lossy());
+        if let Ok(files) = std::fs::read_dir(&nodes) {
+            for f in files.flatten() {
+                if f.file_name().to_string_lossy().starts_with(&monitor) && f.path().is_file() {
+                    let _ = std::fs::remove_file(f.path());
+                }
+            }
+        }
+        removed += 1;
+    }
+    if removed > 0 {
+        eprintln!(
+            "[launch] removed the files of {removed} node(s) of {prefix:?} that iceoryx2 could no longer see"
+        );
+    }
+    removed
 }

@@ -11,9 +11,7 @@ use std::time::{Duration, Instant};
 
 use sketchgrasp_e2e::{launch_pipeline, Launched, Scratch, Services};
 use sketchgrasp_ipc_types::{names, GraspOutcome};
-use sketchgrasp_service_runtime::{
-    remove_run_leftovers, run_leftovers, Flow, Input, Runtime, Wake,
-};
+use sketchgrasp_service_runtime::{run_leftovers, Flow, Input, Runtime, Wake};
 
 const NODE: &str = env!("CARGO_BIN_EXE_sketchgrasp-e2e-node");
 const WATCHDOG: Duration = Duration::from_secs(120);
@@ -254,12 +252,8 @@ fn every_stage_killed_or_stopped_recovers_at_once_and_nothing_is_left_behind() {
     drop(rt);
     let status = launched.interrupt(WATCHDOG);
     assert!(status.success(), "launcher exit: {status:?}");
-    // Known defect, open in issue 31: after this run of kills one node's monitor files and a
-    // port tag stay in /tmp/iceoryx2/nodes (nothing in /dev/shm). Reported, not asserted, until
-    // it is fixed; the plain shutdown tests assert an empty run.
-    let left = run_leftovers(&prefix);
-    if !left.is_empty() {
-        eprintln!("KNOWN DEFECT: left behind after the kills: {left:?}");
-        let _ = remove_run_leftovers(&prefix);
-    }
+    // After the kills iceoryx2 left one node's monitor files and a port tag in
+    // /tmp/iceoryx2/nodes, with the node's details gone; the launcher, the run's last process,
+    // now removes such nodes (`remove_invisible_nodes`).
+    assert_eq!(run_leftovers(&prefix), Vec::<std::path::PathBuf>::new());
 }

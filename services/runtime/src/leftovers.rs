@@ -9,6 +9,7 @@ use crate::{config_for_prefix, RuntimeError};
 /// segment per prefix. Call only after all of the run's processes have exited.
 pub fn remove_run_leftovers(prefix: &str) -> Result<(), RuntimeError> {
     let config = config_for_prefix(prefix)?;
+    sketchgrasp_launch::remove_invisible_nodes(prefix);
     // SAFETY: the caller guarantees that no process of this prefix is still running, which is
     // the one requirement of removing the global management segment.
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }.map_err(
