@@ -403,6 +403,24 @@ pub mod outcome_status {
     }
 }
 
+/// Where the executor took a frame's grasp depth from.
+pub mod depth_source {
+    /// The frame's depth image (and the table plane fitted to it).
+    pub const FRAME: u32 = 0;
+    /// No depth: the camera ray through the grasp's centre met the configured table plane, raised
+    /// by the sketched category's typical height.
+    pub const PLANE: u32 = 1;
+
+    /// The source as a word, for logs and JSON.
+    pub fn name(source: u32) -> &'static str {
+        match source {
+            FRAME => "frame",
+            PLANE => "plane",
+            _ => "unknown",
+        }
+    }
+}
+
 /// The result of executing (or declining) the top grasp of one frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
@@ -416,6 +434,8 @@ pub struct GraspOutcome {
     pub width_m: f32,
     /// The category of the object the grasp landed on, when the judge knows it.
     pub grasped_category: Category,
+    /// One of [`depth_source`] (a `u32` like the other fields: no padding in the layout).
+    pub depth_source: u32,
 }
 
 /// Feature channels the services size their shared memory for by default (ResNet-50 Fc).
@@ -448,7 +468,7 @@ mod tests {
         );
         assert_eq!(
             (size_of::<GraspOutcome>(), align_of::<GraspOutcome>()),
-            (68, 4)
+            (72, 4)
         );
         assert_eq!(
             (size_of::<SketchQuery>(), align_of::<SketchQuery>()),

@@ -220,6 +220,7 @@ pub fn outcome_from_ipc(h: &ipc::Header, o: &ipc::GraspOutcome) -> GraspOutcome 
         grasp: (o.has_grasp != 0).then(|| o.grasp.into()),
         width_m: o.width_m,
         grasped_category: o.grasped_category.as_str().to_string(),
+        depth_source: o.depth_source,
     }
 }
 
@@ -336,6 +337,29 @@ mod tests {
             query_to_ipc(&bad),
             Err(ConvertError::Category { .. })
         ));
+    }
+
+    #[test]
+    fn outcomes_carry_the_depth_source_and_old_ones_read_as_frame() {
+        let h = ipc_header();
+        let o = ipc::GraspOutcome {
+            status: ipc::outcome_status::UNJUDGED,
+            has_grasp: 1,
+            width_m: 0.05,
+            depth_source: ipc::depth_source::PLANE,
+            ..Default::default()
+        };
+        let m = outcome_from_ipc(&h, &o);
+        assert_eq!(m.depth_source, ipc::depth_source::PLANE);
+        let e = crate::schemas::encode_outcome(&m);
+        assert_eq!(crate::schemas::decode_outcome(&e.data).unwrap(), m);
+        // A recording from before the field: no `depth_source` in its JSON.
+        let mut v: serde_json::Value = serde_json::from_slice(&e.data).unwrap();
+        assert_eq!(v["depth_source"], 1);
+        v.as_object_mut().unwrap().remove("depth_source");
+        let old = crate::schemas::decode_outcome(&serde_json::to_vec(&v).unwrap()).unwrap();
+        assert_eq!(old.depth_source, ipc::depth_source::FRAME);
+        assert_eq!(old.status, m.status);
     }
 
     #[test]

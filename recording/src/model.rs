@@ -83,6 +83,10 @@ pub struct GraspOutcome {
     pub grasp: Option<Grasp>,
     pub width_m: f32,
     pub grasped_category: String,
+    /// Where the grasp depth came from, an `ipc_types::depth_source` value (0 the frame's depth,
+    /// 1 the table plane); recordings from before the field read as 0.
+    #[serde(default)]
+    pub depth_source: u32,
 }
 
 /// The detector's ranked top-k grasps for one frame and query.

@@ -111,6 +111,7 @@ fn python_mcap_reads_schemas_encodings_and_counts() {
         grasp: Some(detections(0).grasps[0]),
         width_m: 0.04,
         grasped_category: "banana".into(),
+        depth_source: 0,
     };
     w.write(&encode_outcome(&outcome), 3, 3).unwrap();
     w.finish().unwrap();

@@ -179,7 +179,11 @@ impl SchemaKind {
                         "status": {"type": "integer"},
                         "grasp": {"oneOf": [grasp_json_schema(), {"type": "null"}]},
                         "width_m": {"type": "number"},
-                        "grasped_category": {"type": "string"}
+                        "grasped_category": {"type": "string"},
+                        "depth_source": {
+                            "type": "integer",
+                            "description": "Where the grasp depth came from: 0 the frame's depth image, 1 the table plane (no depth); absent in older recordings (0)"
+                        }
                     },
                     "required": ["header", "status"]
                 }),

@@ -1,10 +1,11 @@
-//! One detections message from grasps to a decision: the table fit, the grasps walked best first
-//! through the planner's checks, the command and outcome that go out.
+//! One detections message from grasps to a decision: the frame's depth or the configured table
+//! plane ([`crate::depth`]), the table fit, the grasps walked best first through the planner's
+//! checks, the command and outcome that go out.
 
 use crate::*;
 use sketchgrasp_ipc_types::{
-    outcome_status, split_frame, Category, FrameMeta, GraspCommand, GraspDetections, GraspOutcome,
-    GraspRect, Header, Stage,
+    depth_source, outcome_status, split_frame, Category, FrameMeta, GraspCommand, GraspDetections,
+    GraspOutcome, GraspRect, Header, Stage,
 };
 use sketchgrasp_service_runtime::{iceoryx2, log, StampExt};
 
@@ -20,7 +21,8 @@ pub struct Decision {
     /// The command for the robot, when a grasp survived.
     pub command: Option<GraspCommand>,
     pub outcome: GraspOutcome,
-    /// The frame's table fit (`None` when no frame, or the table normal is off).
+    /// The frame's table fit (`None` when no frame, the table normal is off, or the frame was
+    /// planned on the configured table plane: `outcome.depth_source` is `PLANE`).
     pub table: Option<Result<PlaneFit, PlaneFitError>>,
     pub approach: Option<ApproachSource>,
     /// Rejected grasps before the one executed (or all tried): rank and reason.
@@ -38,7 +40,7 @@ pub fn decide(
     cfg: &ExecutorConfig,
     robot: &mut dyn RobotDriver,
 ) -> Decision {
-    let (mut d, chosen) = plan_decision(det, frame, cfg);
+    let (mut d, chosen) = plan_decision(det, frame, category, cfg);
     if let (Some(chosen), Some(f)) = (chosen, frame) {
         run_robot(&mut d, &chosen, &f.meta, category, robot);
     }
@@ -51,10 +53,12 @@ pub struct Chosen {
     pub planned: PlannedGrasp,
 }
 
-/// [`decide`] up to the robot: the command, and the grasp for the robot to execute.
+/// [`decide`] up to the robot: the command, and the grasp for the robot to execute. `category`
+/// is the query's: without depth it gives the grasp height ([`crate::depth`]).
 pub fn plan_decision(
     det: &GraspDetections,
     frame: Option<&DepthFrame<'_>>,
+    category: &Category,
     cfg: &ExecutorConfig,
 ) -> (Decision, Option<Chosen>) {
     let mut d = Decision {
@@ -65,6 +69,10 @@ pub fn plan_decision(
         rejected: Vec::new(),
         executed: None,
     };
+    let on_plane = frame.is_some_and(|f| cfg.depth.uses_plane(f.meta.has_depth));
+    if on_plane {
+        d.outcome.depth_source = depth_source::PLANE;
+    }
     let grasps = det.as_slice();
     let Some(top) = grasps.first() else {
         d.outcome.status = outcome_status::NO_GRASP;
@@ -81,16 +89,32 @@ pub fn plan_decision(
         f.meta.height as usize,
         &f.meta.intrinsics,
     );
-    if cfg.table_normal {
+    // Without depth: the configured table, the grasp at the category's typical height.
+    let configured = on_plane.then(|| {
+        let p = &cfg.planner;
+        (
+            table_plane_in_camera(&p.t_base_from_camera, p.table_height_m),
+            typical_grasp_height_m(category.as_str()),
+        )
+    });
+    if cfg.table_normal && !on_plane {
         d.table = Some(fit_table(f.depth_mm, w, h, k, &cfg.plane));
     }
     let plane = match &d.table {
         Some(Ok(fit)) => Some(fit.plane),
         _ => None,
     };
+    let fingers = &cfg.planner.fingers;
     for (rank, g) in grasps.iter().enumerate().take(cfg.max_attempts.max(1)) {
-        let planned = plan(g, f.depth_mm, w, h, k, &cfg.planner, plane.as_ref())
-            .and_then(|p| check_fingers(&p, f.depth_mm, w, h, k, &cfg.planner.fingers).map(|()| p));
+        let planned = match configured {
+            None => plan(g, f.depth_mm, w, h, k, &cfg.planner, plane.as_ref())
+                .and_then(|p| check_fingers(&p, f.depth_mm, w, h, k, fingers).map(|()| p)),
+            Some((None, _)) => Err(PlanError::NoTablePlane),
+            Some((Some(table), height)) => {
+                plan_on_plane(g, k, &cfg.planner, &table, height, cfg.table_normal)
+                    .and_then(|p| check_fingers_on_plane(&p, &table, fingers).map(|()| p))
+            }
+        };
         let p = match planned {
             Ok(p) => p,
             Err(e) => {
@@ -151,7 +175,7 @@ pub(crate) fn execute(
     t: u64,
     cfg: &ExecutorConfig,
     robot: &mut SimulatedRobot,
-    last_source: &mut Option<ApproachSource>,
+    last_source: &mut Option<(ApproachSource, u32)>,
     commands: &sketchgrasp_service_runtime::Output<GraspCommand>,
     outcomes: &sketchgrasp_service_runtime::Output<GraspOutcome>,
 ) -> anyhow::Result<()> {
@@ -186,10 +210,31 @@ pub(crate) fn execute(
             Ok(())
         },
     )?;
-    // Say which approach is in use when it changes (not every frame).
+    // Say which depth and approach are in use when they change (not every frame).
     let d = &r.decision;
-    if d.approach.is_some() && d.approach != *last_source {
+    let now = d.approach.map(|a| (a, d.outcome.depth_source));
+    if now.is_some() && now != *last_source {
         match &d.table {
+            _ if d.outcome.depth_source == depth_source::PLANE => {
+                let p = &cfg.planner;
+                let category = match h.category.as_str() {
+                    "" => "no category",
+                    c => c,
+                };
+                log!(
+                    NAME,
+                    "frame {}: depth from the table plane ({}): base z {:.3} m, the camera {:.3} m above it; grasp points at the query category's height ({category}: {:.0} mm), approach {}",
+                    h.seq,
+                    if cfg.depth == DepthMode::Plane { "--depth plane" } else { "the frame has no depth" },
+                    p.table_height_m,
+                    p.t_base_from_camera.translation.vector.z - p.table_height_m,
+                    typical_grasp_height_m(h.category.as_str()) * 1e3,
+                    match d.approach {
+                        Some(ApproachSource::TableNormal) => "against its normal",
+                        _ => "along the optical axis (--approach optical)",
+                    },
+                )
+            }
             Some(Ok(fit)) => log!(
                 NAME,
                 "frame {}: approach against the table normal (tilt {:.1}°, {} of {} points, rms {:.1} mm)",
@@ -202,7 +247,7 @@ pub(crate) fn execute(
             Some(Err(e)) => log!(NAME, "frame {}: approach along the optical axis: {e}", h.seq),
             None => log!(NAME, "frame {}: approach along the optical axis (--approach optical)", h.seq),
         }
-        *last_source = d.approach;
+        *last_source = now;
     }
     if d.executed.is_none() {
         for (rank, e) in &d.rejected {
@@ -237,7 +282,7 @@ pub fn respond(
     robot: &mut dyn RobotDriver,
     send_command: &mut dyn FnMut(&Header, &GraspCommand) -> anyhow::Result<()>,
 ) -> anyhow::Result<Response> {
-    let (mut decision, chosen) = plan_decision(det, frame, cfg);
+    let (mut decision, chosen) = plan_decision(det, frame, &h.category, cfg);
     let mut header = *h;
     header.mark_stage(Stage::GraspExecutor, t);
     if let Some(command) = &decision.command {

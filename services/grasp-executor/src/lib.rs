@@ -11,6 +11,12 @@
 //! `REJECTED` (with the top grasp) and the log names each reason. A bad message is logged and
 //! the service carries on.
 //!
+//! A frame without depth (`has_depth == 0`: an image folder, a webcam) is planned on the table
+//! plane instead ([`depth`], `--depth auto`, the default; `--depth frame|plane` forces either):
+//! the plane from the hand-eye extrinsic and `--table-height`, the grasp point on it raised by
+//! the query category's typical height, the fingers checked against the plane only. The outcome
+//! says which (`depth_source`), and the log says so whenever it changes.
+//!
 //! The default driver is [`SimulatedRobot`]: for a synthetic frame it regenerates the scene from
 //! the seed in the frame header and judges the grasp with the world's ground truth (is it a
 //! correct grasp of an object of the sketched category: rotated Jaccard > 0.25 and angle
@@ -18,6 +24,7 @@
 
 pub mod collision;
 mod decide;
+pub mod depth;
 pub mod plan;
 mod robot;
 pub mod table;
@@ -34,7 +41,13 @@ use decide::execute;
 pub use decide::{
     decide, plan_decision, respond, run_robot, Chosen, Decision, DepthFrame, Response,
 };
-pub use plan::{check_fingers, plan, ApproachSource, PlanError, PlannedGrasp, PlannerConfig};
+pub use depth::{
+    ray_plane, table_plane_in_camera, typical_grasp_height_m, DepthMode, FALLBACK_GRASP_HEIGHT_M,
+};
+pub use plan::{
+    check_fingers, check_fingers_on_plane, plan, plan_on_plane, ApproachSource, PlanError,
+    PlannedGrasp, PlannerConfig,
+};
 pub use robot::{FrameContext, RobotDriver, SimulatedRobot};
 pub use table::{fit_table, Plane, PlaneFit, PlaneFitConfig, PlaneFitError};
 
@@ -80,6 +93,16 @@ pub struct Args {
     /// Cloud points closer than this to a finger collide, metres.
     #[arg(long, default_value_t = 0.003)]
     pub collision_margin: f64,
+    /// Where grasp depth comes from: the frame's depth image, or the table plane (the camera ray
+    /// through the grasp's centre meets `--table-height` raised by the sketched category's
+    /// typical height; fingers checked against the plane only); `auto`: the frame's depth when
+    /// its header says it has one, the plane otherwise.
+    #[arg(long, value_enum, default_value_t = DepthMode::Auto)]
+    pub depth: DepthMode,
+    /// The table surface's height in the robot base frame (its z, base z up), metres, for
+    /// planning without depth. 0 is the synthetic world's table with the default extrinsic.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub table_height: f64,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,17 +142,35 @@ impl Args {
         if self.max_attempts == 0 {
             anyhow::bail!("--max-attempts must be at least 1");
         }
+        if !self.table_height.is_finite() || self.table_height.abs() > 10.0 {
+            anyhow::bail!(
+                "--table-height {}: expected metres in -10..=10",
+                self.table_height
+            );
+        }
+        let t_base_from_camera = parse_extrinsic(&self.t_base_camera)?;
+        if self.depth == DepthMode::Plane
+            && table_plane_in_camera(&t_base_from_camera, self.table_height).is_none()
+        {
+            anyhow::bail!(
+                "--depth plane: --t-base-camera puts the camera at z {:.3} m, not above --table-height {}",
+                t_base_from_camera.translation.vector.z,
+                self.table_height
+            );
+        }
         Ok(ExecutorConfig {
             planner: PlannerConfig {
-                t_base_from_camera: parse_extrinsic(&self.t_base_camera)?,
+                t_base_from_camera,
                 pre_grasp_offset_m: self.pre_grasp_offset,
                 gripper_max_opening_m: self.max_opening,
                 min_object_height_m: self.min_object_height,
+                table_height_m: self.table_height,
                 fingers,
             },
             plane: PlaneFitConfig::default(),
             table_normal: self.approach == ApproachMode::Table,
             max_attempts: self.max_attempts,
+            depth: self.depth,
         })
     }
 }
@@ -143,6 +184,8 @@ pub struct ExecutorConfig {
     pub table_normal: bool,
     /// Grasps tried, best first.
     pub max_attempts: usize,
+    /// Where a frame's grasp depth comes from: its depth image or the configured table plane.
+    pub depth: DepthMode,
 }
 
 impl Default for ExecutorConfig {
@@ -152,6 +195,7 @@ impl Default for ExecutorConfig {
             plane: PlaneFitConfig::default(),
             table_normal: true,
             max_attempts: 5,
+            depth: DepthMode::Auto,
         }
     }
 }
@@ -191,6 +235,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let commands = rt.output::<GraspCommand>(names::GRASP_COMMAND)?;
     let outcomes = rt.output::<GraspOutcome>(names::GRASP_OUTCOME)?;
     log!(NAME, "grasp-executor ready");
+    let p = &cfg.planner;
+    if cfg.depth == DepthMode::Auto
+        && table_plane_in_camera(&p.t_base_from_camera, p.table_height_m).is_none()
+    {
+        log!(
+            NAME,
+            "the camera is not above --table-height {}: frames without depth will be rejected",
+            p.table_height_m
+        );
+    }
     type FrameSample = iceoryx2::sample::Sample<iceoryx2::service::ipc::Service, [u8], Header>;
     let mut held: VecDeque<FrameSample> = VecDeque::new();
     let mut last_source = None;
@@ -233,5 +287,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+#[cfg(test)]
+mod depth_tests;
 #[cfg(test)]
 mod tests;

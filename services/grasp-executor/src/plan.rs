@@ -14,11 +14,15 @@
 //! table, the fingertips reach [`FingerConfig::insertion_m`] past the grasp point but stop
 //! [`FingerConfig::table_clearance_m`] above the table. `base ← camera` is the hand-eye
 //! extrinsic; the pre-grasp pose backs off along the approach.
+//!
+//! Without depth ([`plan_on_plane`], [`crate::depth`]) the centre is where the ray through the
+//! centre pixel meets the configured table plane raised by the category's typical height; the
+//! opening, the tool frame and the fingertips follow from it as above.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sketchgrasp_ipc_types::{GraspRect, Intrinsics};
 
-use crate::collision::{finger_collisions, FingerConfig};
+use crate::collision::{finger_boxes, finger_collisions, FingerConfig};
 use crate::table::Plane;
 
 /// Why a grasp cannot be planned.
@@ -36,6 +40,16 @@ pub enum PlanError {
         "nothing to grasp: the grasp rectangle stands {height_mm:.1} mm above the table (at least {min_mm:.1} mm)"
     )]
     OnTable { height_mm: f64, min_mm: f64 },
+    #[error(
+        "no depth, and the ray through ({x:.1}, {y:.1}) does not meet the table plane raised by {height_mm:.0} mm in front of the camera"
+    )]
+    MissesTable { x: f32, y: f32, height_mm: f64 },
+    #[error("a finger comes {height_mm:.1} mm above the table plane (at least {margin_mm:.1} mm)")]
+    TableCollision { height_mm: f64, margin_mm: f64 },
+    #[error(
+        "no depth, and the camera is not above the table plane (--t-base-camera, --table-height)"
+    )]
+    NoTablePlane,
 }
 
 /// Which direction the gripper approaches along.
@@ -65,6 +79,9 @@ pub struct PlannerConfig {
     /// With a table plane, a rectangle whose middle stands lower than this above it is the bare
     /// table ([`top_height_m`]).
     pub min_object_height_m: f64,
+    /// The table surface's z in the base frame (base z up), for planning without depth
+    /// ([`crate::depth`]).
+    pub table_height_m: f64,
     pub fingers: FingerConfig,
 }
 
@@ -82,6 +99,9 @@ impl Default for PlannerConfig {
             // Between the jaws, real grasps stand ≥ 6.7 mm and the bare table ≤ 4.1 mm (sensor
             // noise σ ≈ 2 mm at 0.7 m), measured by the executor's tests at 320 × 240.
             min_object_height_m: 0.005,
+            // The synthetic world's table under the default extrinsic (its middle camera height,
+            // 0.7 m, untilted; the world draws 0.6–0.8 m and 0–15°).
+            table_height_m: 0.0,
             fingers: FingerConfig::default(),
         }
     }
@@ -214,12 +234,66 @@ pub fn plan(
         Some(p) => (-p.normal.into_inner(), ApproachSource::TableNormal),
         None => (Vector3::z(), ApproachSource::OpticalAxis),
     };
+    let centre = deproject(k, g.x as f64, g.y as f64, z);
+    let jaws = opening(g, k, cfg, &approach, &centre)?;
+    if let (Some(p), true) = (table, cfg.min_object_height_m > 0.0) {
+        let top = top_height_m(g, depth_mm, width, height, k, p).unwrap_or(0.0);
+        if top < cfg.min_object_height_m {
+            return Err(PlanError::OnTable {
+                height_mm: top * 1e3,
+                min_mm: cfg.min_object_height_m * 1e3,
+            });
+        }
+    }
+    pose(cfg, centre, approach, source, table, jaws, z)
+}
+
+/// Plans the grasp `g` without depth ([`crate::depth`]): its centre where the ray through the
+/// rectangle's centre pixel meets `table` (camera frame) raised by `grasp_height_m`, the rest as
+/// [`plan`] does with that table (the approach against its normal, or along the optical axis
+/// when `along_normal` is false; the opening on the plane through the centre; the fingertips
+/// stopping the table clearance above the table). There is no bare-table check: nothing measures
+/// the object. Does not check collisions: see [`check_fingers_on_plane`].
+pub fn plan_on_plane(
+    g: &GraspRect,
+    k: &Intrinsics,
+    cfg: &PlannerConfig,
+    table: &Plane,
+    grasp_height_m: f64,
+    along_normal: bool,
+) -> Result<PlannedGrasp, PlanError> {
+    if !crate::table::intrinsics_ok(k) {
+        return Err(PlanError::BadIntrinsics(*k));
+    }
+    let centre = crate::depth::ray_plane(k, g.x as f64, g.y as f64, table, grasp_height_m).ok_or(
+        PlanError::MissesTable {
+            x: g.x,
+            y: g.y,
+            height_mm: grasp_height_m * 1e3,
+        },
+    )?;
+    let (approach, source) = if along_normal {
+        (-table.normal.into_inner(), ApproachSource::TableNormal)
+    } else {
+        (Vector3::z(), ApproachSource::OpticalAxis)
+    };
+    let jaws = opening(g, k, cfg, &approach, &centre)?;
+    pose(cfg, centre, approach, source, Some(table), jaws, centre.z)
+}
+
+/// The jaw tips of `g` and the opening between them, metres: the tips lie on the plane through
+/// `centre` perpendicular to the approach (parallel to the table); under a tilted view, equal
+/// camera depth would skew the closing axis. Refuses an opening over the gripper's limit.
+fn opening(
+    g: &GraspRect,
+    k: &Intrinsics,
+    cfg: &PlannerConfig,
+    approach: &Vector3<f64>,
+    centre: &Point3<f64>,
+) -> Result<(Point3<f64>, Point3<f64>, f64), PlanError> {
     let t = (g.theta_deg as f64).to_radians();
     let (du, dv) = (t.cos() * g.w as f64 / 2.0, -t.sin() * g.w as f64 / 2.0);
     let (cu, cv) = (g.x as f64, g.y as f64);
-    let centre = deproject(k, cu, cv, z);
-    // The jaw tips lie on the plane through the centre perpendicular to the approach (parallel
-    // to the table): under a tilted view, equal camera depth would skew the closing axis.
     let on_plane = |u: f64, v: f64| {
         let ray = deproject(k, u, v, 1.0).coords;
         let s = approach.dot(&ray);
@@ -236,16 +310,21 @@ pub fn plan(
     }
     // Just over the limit is measurement error on an opening annotated at it (the object plus a
     // reduced margin still fits): open fully.
-    let width_m = width_m.min(max_m);
-    if let (Some(p), true) = (table, cfg.min_object_height_m > 0.0) {
-        let top = top_height_m(g, depth_mm, width, height, k, p).unwrap_or(0.0);
-        if top < cfg.min_object_height_m {
-            return Err(PlanError::OnTable {
-                height_mm: top * 1e3,
-                min_mm: cfg.min_object_height_m * 1e3,
-            });
-        }
-    }
+    Ok((tip_a, tip_b, width_m.min(max_m)))
+}
+
+/// The tool pose at `centre` (camera frame) with z along `approach` and x along the closing axis
+/// of the jaw tips, in the base frame too, and how far the fingertips may go past it (stopping
+/// the table clearance above `table`).
+fn pose(
+    cfg: &PlannerConfig,
+    centre: Point3<f64>,
+    approach: Vector3<f64>,
+    source: ApproachSource,
+    table: Option<&Plane>,
+    (tip_a, tip_b, width_m): (Point3<f64>, Point3<f64>, f64),
+    depth_m: f64,
+) -> Result<PlannedGrasp, PlanError> {
     // Tool frame in the camera frame: z = approach, x = closing axis.
     let closing = (tip_b - tip_a).normalize();
     let x = (closing - approach * closing.dot(&approach)).normalize();
@@ -277,7 +356,7 @@ pub fn plan(
         approach_base,
         approach_source: source,
         width_m,
-        depth_m: z,
+        depth_m,
         tip_m,
     })
 }
@@ -304,6 +383,37 @@ pub fn check_fingers(
     );
     if hits.iter().any(|&n| n >= cfg.min_points.max(1)) {
         return Err(PlanError::FingerCollision(hits));
+    }
+    Ok(())
+}
+
+/// The finger check without a point cloud ([`crate::depth`]): rejects a planned grasp when a
+/// corner of either finger box comes within [`FingerConfig::margin_m`] of `table` (camera frame)
+/// or below it. With the approach against the table normal the fingertips stop
+/// [`FingerConfig::table_clearance_m`] above the table ([`plan_on_plane`]), so this refuses only
+/// grasp points lower than that, or fingers tilted into the table by an optical-axis approach;
+/// neighbouring objects are not seen.
+pub fn check_fingers_on_plane(
+    p: &PlannedGrasp,
+    table: &Plane,
+    cfg: &FingerConfig,
+) -> Result<(), PlanError> {
+    let lowest = finger_boxes(&p.t_camera_from_tool, p.width_m, p.tip_m, cfg)
+        .iter()
+        .flat_map(|b| {
+            let h = b.half_extents;
+            (0..8).map(move |c| {
+                let s = |bit: usize| if c & bit != 0 { 1.0 } else { -1.0 };
+                b.t_camera_from_box * Point3::new(s(1) * h.x, s(2) * h.y, s(4) * h.z)
+            })
+        })
+        .map(|c| table.height(&c))
+        .fold(f64::INFINITY, f64::min);
+    if lowest.is_nan() || lowest < cfg.margin_m {
+        return Err(PlanError::TableCollision {
+            height_mm: lowest * 1e3,
+            margin_mm: cfg.margin_m * 1e3,
+        });
     }
     Ok(())
 }

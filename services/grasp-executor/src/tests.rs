@@ -616,4 +616,46 @@ fn flags_become_a_config_and_bad_ones_are_refused() {
     }
     let o = Args::try_parse_from(["x", "--prefix", "p", "--approach", "optical"]).unwrap();
     assert!(!o.config().unwrap().table_normal);
+    assert_eq!((c.depth, c.planner.table_height_m), (DepthMode::Auto, 0.0));
+    let p = [
+        "x",
+        "--prefix",
+        "p",
+        "--depth",
+        "plane",
+        "--table-height",
+        "-0.05",
+    ];
+    let p = Args::try_parse_from(p).unwrap().config().unwrap();
+    assert_eq!(
+        (p.depth, p.planner.table_height_m),
+        (DepthMode::Plane, -0.05)
+    );
+    for bad in [
+        &["x", "--prefix", "p", "--table-height", "nan"][..],
+        &[
+            "x",
+            "--prefix",
+            "p",
+            "--depth",
+            "plane",
+            "--table-height",
+            "0.7",
+        ],
+        &["x", "--prefix", "p", "--depth", "sonar"],
+    ] {
+        let a = Args::try_parse_from(bad);
+        assert!(a.is_err() || a.unwrap().config().is_err(), "{bad:?}");
+    }
+    // Without the plane mode, a table above the camera is no error (frames with depth).
+    let f = [
+        "x",
+        "--prefix",
+        "p",
+        "--depth",
+        "frame",
+        "--table-height",
+        "0.7",
+    ];
+    assert!(Args::try_parse_from(f).unwrap().config().is_ok());
 }
