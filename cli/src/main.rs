@@ -5,6 +5,7 @@
 
 mod average;
 mod bench;
+mod calib;
 mod demo;
 mod detect;
 mod eval;
@@ -65,6 +66,9 @@ enum Command {
     /// Benchmarks, side by side with their peers.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Check a camera calibration file (ROS camera_info or OpenCV YAML).
+    #[command(subcommand)]
+    Calib(calib::Command),
 }
 
 fn main() -> std::process::ExitCode {
@@ -85,6 +89,7 @@ fn main() -> std::process::ExitCode {
         Command::Top(args) => top::run(args),
         Command::Trace(args) => trace::run(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Calib(cmd) => calib::run(cmd),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
