@@ -53,6 +53,10 @@ pub struct Args {
     /// Scene seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Camera source: synthetic scenes [default], a folder of images or a GStreamer pipeline
+    /// (frames from outside the synthetic world have no ground truth: no hit rate).
+    #[command(flatten)]
+    pub source: sketchgrasp_camera::SourceArgs,
     /// Write the frames, hit rate and latency table as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -199,6 +203,7 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
             [
                 s(&["--width", &w, "--height", &h, "--lockstep", "--seed"]),
                 vec![args.seed.to_string()],
+                args.source.to_argv(),
             ]
             .concat(),
             "\"sketch/query\"",
@@ -490,6 +495,7 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
         }
     };
     crate::model_dir::require_weights(&args.weights)?;
+    args.source.validate()?;
     let exe = std::env::current_exe().context("locating this executable")?;
     let prefix = format!("sgdemo_{}_", std::process::id());
     let dir = std::env::temp_dir().join(format!("sketchgrasp-demo-{}", std::process::id()));

@@ -15,14 +15,9 @@ use std::time::Duration;
 
 use crate::demo::Launch;
 use anyhow::{bail, Context};
+use sketchgrasp_camera::SourceArgs;
 use sketchgrasp_launch::{shutdown_on_termination_signals, Event, LaunchOptions, Launcher, Plan};
 use sketchgrasp_service_runtime::ModelArgs;
-
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Source {
-    Synthetic,
-    Folder,
-}
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct Args {
@@ -45,12 +40,9 @@ pub struct Args {
     /// Frame height [default: the model's trained input height; 480 with --random-weights].
     #[arg(long)]
     pub height: Option<u32>,
-    /// Camera source: synthetic scenes, or a folder of images (--folder).
-    #[arg(long, value_enum, default_value = "synthetic")]
-    pub source: Source,
-    /// Folder of PNG/JPEG images for --source folder (their size must be --width × --height).
-    #[arg(long)]
-    pub folder: Option<PathBuf>,
+    /// Camera source: synthetic scenes, a folder of images (--folder), or a GStreamer pipeline.
+    #[command(flatten)]
+    pub source: SourceArgs,
     /// Scene seed of the synthetic camera.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -102,12 +94,7 @@ pub fn graph_toml(
         &args.fps.to_string(),
     ]);
     camera.extend(s(&["--seed", &args.seed.to_string()]));
-    if args.source == Source::Folder {
-        camera.extend(s(&["--source", "folder"]));
-        if let Some(f) = &args.folder {
-            camera.extend(s(&["--folder", &f.display().to_string()]));
-        }
-    }
+    camera.extend(args.source.to_argv());
     let mut station = s(&[
         "--port",
         &args.port.to_string(),
@@ -209,13 +196,8 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     crate::model_dir::require_weights(&args.weights)?;
-    if args.source == Source::Folder && args.folder.is_none() {
-        bail!("--source folder needs --folder DIR");
-    }
+    args.source.validate()?;
     crate::model_dir::make_absolute(&mut args.weights)?;
-    if let Some(p) = &mut args.folder {
-        *p = std::fs::canonicalize(&*p).with_context(|| format!("{}", p.display()))?;
-    }
     let exe = std::env::current_exe().context("locating this executable")?;
     let prefix = format!("sgstation_{}_", std::process::id());
     let dir = private_dir()?;

@@ -144,6 +144,8 @@ pub mod frame_source {
     pub const SYNTHETIC: u32 = 1;
     pub const IMAGE_FOLDER: u32 = 2;
     pub const REPLAY: u32 = 3;
+    /// A GStreamer pipeline: a webcam, an RTSP stream, a video file.
+    pub const GSTREAMER: u32 = 4;
 }
 
 /// What the camera saw: image size, intrinsics and source. Copied into every downstream header so

@@ -184,7 +184,9 @@ fn a_length_past_its_record_in_the_summary_is_damage_not_an_allocation() {
     // The second: a channel record (in a chunk) whose metadata map holds a 4 GiB string; the
     // third: a map that ends after a key, so the parser read the value's length past it.
     if !in_child() {
-        return in_capped_child("a_length_past_its_record_in_the_summary_is_damage_not_an_allocation");
+        return in_capped_child(
+            "a_length_past_its_record_in_the_summary_is_damage_not_an_allocation",
+        );
     }
     for file in [
         "fuzz-oom-summary-channel.mcap",
@@ -200,7 +202,12 @@ fn a_length_past_its_record_in_the_summary_is_damage_not_an_allocation() {
 
 /// An MCAP file (no summary) of one chunk compressed with `compression`, holding `plain`, whose
 /// header states `stated` uncompressed bytes; its CRC is right, so only the lengths are wrong.
-fn one_compressed_chunk(plain: &[u8], compressed: &[u8], compression: &str, stated: u64) -> Vec<u8> {
+fn one_compressed_chunk(
+    plain: &[u8],
+    compressed: &[u8],
+    compression: &str,
+    stated: u64,
+) -> Vec<u8> {
     let record = |opcode: u8, body: &[u8]| {
         let mut r = vec![opcode];
         r.extend((body.len() as u64).to_le_bytes());
@@ -224,7 +231,15 @@ fn one_compressed_chunk(plain: &[u8], compressed: &[u8], compression: &str, stat
         record(0x01, &[string("sketchgrasp"), string("test")].concat()),
         record(0x06, &chunk),
         record(0x0F, &0u32.to_le_bytes()),
-        record(0x02, &[0u64.to_le_bytes().as_slice(), &0u64.to_le_bytes(), &0u32.to_le_bytes()].concat()),
+        record(
+            0x02,
+            &[
+                0u64.to_le_bytes().as_slice(),
+                &0u64.to_le_bytes(),
+                &0u32.to_le_bytes(),
+            ]
+            .concat(),
+        ),
         magic.to_vec(),
     ]
     .concat()
@@ -253,9 +268,18 @@ fn a_length_past_its_record_in_a_compressed_chunk_is_damage_not_an_allocation() 
     let lz4 = lz4.finish().0;
     let dir = tempfile::tempdir().unwrap();
     for (name, file) in [
-        ("zstd", one_compressed_chunk(&plain, &zstd, "zstd", plain.len() as u64)),
-        ("lz4", one_compressed_chunk(&plain, &lz4, "lz4", plain.len() as u64)),
-        ("4 GiB stated", one_compressed_chunk(&plain, &zstd, "zstd", 1 << 32)),
+        (
+            "zstd",
+            one_compressed_chunk(&plain, &zstd, "zstd", plain.len() as u64),
+        ),
+        (
+            "lz4",
+            one_compressed_chunk(&plain, &lz4, "lz4", plain.len() as u64),
+        ),
+        (
+            "4 GiB stated",
+            one_compressed_chunk(&plain, &zstd, "zstd", 1 << 32),
+        ),
     ] {
         let path = dir.path().join("crafted.mcap");
         std::fs::write(&path, file).unwrap();

@@ -76,6 +76,7 @@ pub fn run(args: Args) -> Result<()> {
             model_config: None,
         },
         seed: 1,
+        source: Default::default(),
         json: None,
         timeout_s: args.timeout_s,
         replay: None,

@@ -1,6 +1,7 @@
 //! The camera process: the pipeline's frame source. It publishes `camera/frame` (RGB8 + depth in
-//! millimetres, with intrinsics in the header), from the synthetic world or from a folder of
-//! images.
+//! millimetres, with intrinsics in the header), from the synthetic world, a folder of images, or
+//! a GStreamer pipeline (webcam, RTSP stream, video file; cargo feature `gstreamer`). Intrinsics
+//! of real images come from a calibration file ([`calib`]).
 //!
 //! Pacing: free-running at `--fps`, or `--lockstep`, where each `sketch/query` message triggers
 //! the frame whose sequence number it carries (the sketch source paces a closed loop one frame
@@ -21,12 +22,84 @@ use sketchgrasp_service_runtime::{
 };
 use sketchgrasp_world::{Scene, SceneConfig};
 
+pub mod calib;
+#[cfg(feature = "gstreamer")]
+pub mod gst;
+
 const NAME: &str = "camera";
 
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Source {
+    #[default]
     Synthetic,
     Folder,
+    /// A GStreamer pipeline (`--pipeline`); needs the `gstreamer` cargo feature.
+    Gst,
+}
+
+/// Where frames come from: the camera's options that `demo` and `station` take too.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct SourceArgs {
+    #[arg(long, value_enum, default_value = "synthetic")]
+    pub source: Source,
+    /// Folder of PNG/JPEG images (`--source folder`), published in name order, looping.
+    #[arg(long)]
+    pub folder: Option<PathBuf>,
+    /// GStreamer pipeline for `--source gst`, up to its last element: the camera appends the
+    /// conversion to RGB at the frame size and an appsink. E.g. `v4l2src device=/dev/video0`,
+    /// `filesrc location=clip.mkv ! decodebin`, `rtspsrc location=rtsp://host/stream ! decodebin`.
+    #[arg(long)]
+    pub pipeline: Option<String>,
+    /// Calibration of the real camera (ROS camera_info or OpenCV YAML) for folder and GStreamer
+    /// frames; without it, RealSense-like intrinsics for the frame size.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+}
+
+impl SourceArgs {
+    /// These options as camera arguments (paths made absolute: the graph may run elsewhere).
+    pub fn to_argv(&self) -> Vec<String> {
+        let abs = |p: &Path| {
+            std::path::absolute(p)
+                .unwrap_or_else(|_| p.to_path_buf())
+                .display()
+                .to_string()
+        };
+        // The default source is left out, so a synthetic graph's file reads as before.
+        let mut argv: Vec<String> = match self.source {
+            Source::Synthetic => vec![],
+            Source::Folder => vec!["--source".into(), "folder".into()],
+            Source::Gst => vec!["--source".into(), "gst".into()],
+        };
+        if let Some(f) = &self.folder {
+            argv.extend(["--folder".into(), abs(f)]);
+        }
+        if let Some(p) = &self.pipeline {
+            argv.extend(["--pipeline".into(), p.clone()]);
+        }
+        if let Some(c) = &self.calib {
+            argv.extend(["--calib".into(), abs(c)]);
+        }
+        argv
+    }
+
+    /// The option a source needs, checked before a graph is started for it.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        match self.source {
+            Source::Folder if self.folder.is_none() => bail!("--source folder needs --folder DIR"),
+            Source::Gst if self.pipeline.is_none() => {
+                bail!("--source gst needs --pipeline '...' (e.g. 'v4l2src device=/dev/video0')")
+            }
+            Source::Gst if !cfg!(feature = "gstreamer") => bail!(
+                "this build has no GStreamer support: build with `--features gstreamer` (docs/cameras.md)"
+            ),
+            _ => {}
+        }
+        if let Some(c) = &self.calib {
+            calib::load(c)?;
+        }
+        Ok(())
+    }
 }
 
 #[derive(clap::Parser, Clone, Debug)]
@@ -34,9 +107,10 @@ pub enum Source {
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
-    #[arg(long, value_enum, default_value = "synthetic")]
-    pub source: Source,
-    /// Frame width (synthetic scenes are rendered at this size; folder images must match it).
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// Frame width (synthetic scenes are rendered at this size; folder images must match it;
+    /// GStreamer frames are scaled to it).
     #[arg(long, default_value_t = 640)]
     pub width: u32,
     #[arg(long, default_value_t = 480)]
@@ -44,12 +118,12 @@ pub struct Args {
     /// Base seed of the synthetic scenes.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Folder of PNG/JPEG images (`--source folder`), published in name order, looping.
-    #[arg(long)]
-    pub folder: Option<PathBuf>,
-    /// Free-running frame rate.
+    /// Free-running frame rate (a GStreamer source's frames above it are dropped).
     #[arg(long, default_value_t = 10.0)]
     pub fps: f64,
+    /// Seconds a GStreamer pipeline may take to its first frame before the camera gives up.
+    #[arg(long, default_value_t = 10.0)]
+    pub first_frame_timeout_s: f64,
     /// Publish one frame per `sketch/query` message instead of at `--fps`.
     #[arg(long)]
     pub lockstep: bool,
@@ -58,12 +132,25 @@ pub struct Args {
     pub frames: u64,
 }
 
+/// How often a GStreamer source is polled for its newest frame.
+const GST_POLL: Duration = Duration::from_millis(2);
+
 /// Scenes tried per frame to find one that contains the sketched category.
 const SCENE_TRIES: u64 = 64;
 
 enum FrameSource {
     Synthetic(SceneConfig),
     Folder(Vec<PathBuf>),
+    #[cfg(feature = "gstreamer")]
+    Gst(std::cell::RefCell<GstState>),
+}
+
+/// A GStreamer source and the newest frame it gave (a lock-step query takes the newest frame,
+/// even one published before).
+#[cfg(feature = "gstreamer")]
+struct GstState {
+    source: gst::GstSource,
+    newest: Option<std::rc::Rc<gst::GstFrame>>,
 }
 
 /// One captured frame before it goes into shared memory.
@@ -71,11 +158,14 @@ struct Captured {
     rgb: Vec<u8>,
     depth_mm: Vec<u16>,
     meta: FrameMeta,
+    /// When a real camera's frame arrived (monotonic, wall clock): its capture time.
+    arrived: Option<(u64, u64)>,
 }
 
 impl FrameSource {
     fn new(args: &Args) -> anyhow::Result<Self> {
-        match args.source {
+        args.source.validate()?;
+        match args.source.source {
             Source::Synthetic => {
                 let config = SceneConfig::with_size(args.width, args.height);
                 config.validate().context("scene size")?;
@@ -83,6 +173,7 @@ impl FrameSource {
             }
             Source::Folder => {
                 let dir = args
+                    .source
                     .folder
                     .as_ref()
                     .context("--source folder needs --folder DIR")?;
@@ -97,10 +188,64 @@ impl FrameSource {
                 }
                 Ok(Self::Folder(files))
             }
+            #[cfg(feature = "gstreamer")]
+            Source::Gst => {
+                let pipeline = args.source.pipeline.as_deref().unwrap_or_default();
+                let timeout = Duration::try_from_secs_f64(args.first_frame_timeout_s)
+                    .context("--first-frame-timeout-s must be a positive number of seconds")?;
+                let source =
+                    gst::GstSource::start(pipeline, args.width, args.height, args.fps, timeout)?;
+                Ok(Self::Gst(std::cell::RefCell::new(GstState {
+                    source,
+                    newest: None,
+                })))
+            }
+            #[cfg(not(feature = "gstreamer"))]
+            Source::Gst => unreachable!("validate refuses --source gst without the feature"),
         }
     }
 
-    fn capture(&self, args: &Args, seq: u64, category: &Category) -> anyhow::Result<Captured> {
+    /// The intrinsics of a real camera's frames: the calibration's, else RealSense-like ones.
+    fn real_intrinsics(args: &Args) -> anyhow::Result<Intrinsics> {
+        Ok(match &args.source.calib {
+            Some(path) => calib::load(path)?.intrinsics_at(args.width, args.height),
+            None => {
+                let k = sketchgrasp_world::Intrinsics::realsense_like(args.width, args.height);
+                Intrinsics {
+                    fx: k.fx,
+                    fy: k.fy,
+                    cx: k.cx,
+                    cy: k.cy,
+                }
+            }
+        })
+    }
+
+    /// A real camera's frame: RGB, no depth.
+    fn real_frame(args: &Args, rgb: Vec<u8>, source: u32, intrinsics: Intrinsics) -> Captured {
+        Captured {
+            meta: FrameMeta {
+                width: args.width,
+                height: args.height,
+                intrinsics,
+                source,
+                has_depth: 0,
+                ..FrameMeta::default()
+            },
+            depth_mm: vec![0; (args.width * args.height) as usize],
+            rgb,
+            arrived: None,
+        }
+    }
+
+    /// The frame to publish now, or `None` when a GStreamer source has none yet.
+    fn capture(
+        &self,
+        args: &Args,
+        seq: u64,
+        category: &Category,
+        intrinsics: &Intrinsics,
+    ) -> anyhow::Result<Option<Captured>> {
         match self {
             Self::Synthetic(config) => {
                 let wanted = sketchgrasp_world::Category::from_name(category.as_str()).ok();
@@ -128,7 +273,7 @@ impl FrameSource {
                 }
                 let scene = chosen.expect("the loop always picks a scene");
                 let k = scene.intrinsics;
-                Ok(Captured {
+                Ok(Some(Captured {
                     meta: FrameMeta {
                         width: scene.width,
                         height: scene.height,
@@ -146,7 +291,8 @@ impl FrameSource {
                     },
                     rgb: scene.rgb,
                     depth_mm: scene.depth_mm,
-                })
+                    arrived: None,
+                }))
             }
             Self::Folder(files) => {
                 let path = &files[(seq % files.len() as u64) as usize];
@@ -163,24 +309,25 @@ impl FrameSource {
                         args.height
                     );
                 }
-                let k = sketchgrasp_world::Intrinsics::realsense_like(args.width, args.height);
-                Ok(Captured {
-                    meta: FrameMeta {
-                        width: args.width,
-                        height: args.height,
-                        intrinsics: Intrinsics {
-                            fx: k.fx,
-                            fy: k.fy,
-                            cx: k.cx,
-                            cy: k.cy,
-                        },
-                        source: frame_source::IMAGE_FOLDER,
-                        has_depth: 0,
-                        ..FrameMeta::default()
-                    },
-                    depth_mm: vec![0; (args.width * args.height) as usize],
-                    rgb: img.into_raw(),
-                })
+                Ok(Some(Self::real_frame(
+                    args,
+                    img.into_raw(),
+                    frame_source::IMAGE_FOLDER,
+                    *intrinsics,
+                )))
+            }
+            #[cfg(feature = "gstreamer")]
+            Self::Gst(state) => {
+                let mut state = state.borrow_mut();
+                if let Some(f) = state.source.poll() {
+                    state.newest = Some(std::rc::Rc::new(f));
+                }
+                Ok(state.newest.clone().map(|f| {
+                    let mut c =
+                        Self::real_frame(args, f.rgb.clone(), frame_source::GSTREAMER, *intrinsics);
+                    c.arrived = Some((f.arrived_ns, f.arrived_unix_ns));
+                    c
+                }))
             }
         }
     }
@@ -219,41 +366,60 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "camera ready ({}x{}, {:?})",
         args.width,
         args.height,
-        args.source
+        args.source.source
     );
 
+    let intrinsics = FrameSource::real_intrinsics(&args)?;
     let mut query = CurrentQuery::default();
     let mut seq = 0u64;
-    let publish = |seq: u64, query: CurrentQuery, trigger_ns: u64| -> anyhow::Result<()> {
-        let frame = source.capture(&args, seq, &query.category)?;
-        let sample = frames.publisher.loan_slice_uninit(len)?;
-        // SAFETY: u8 has no invalid bit patterns and the slot is mapped, initialised memory
-        // (zero-filled at creation, or an earlier frame); every byte is overwritten below.
-        let mut sample = unsafe { sample.assume_init() };
-        let (rgb, depth) = split_frame_mut(
-            sample.payload_mut(),
-            args.width as usize,
-            args.height as usize,
-        )?;
-        rgb.copy_from_slice(&frame.rgb);
-        depth.copy_from_slice(&frame.depth_mm);
-        let h: &mut Header = sample.user_header_mut();
-        *h = Header {
-            seq,
-            query_id: query.id,
-            capture_time_unix_ns: unix_now_ns(),
-            frame: frame.meta,
-            category: query.category,
-            ..Header::default()
+    // The last real frame published, by its arrival: a free-running GStreamer camera publishes
+    // each frame once.
+    let mut last_arrival = None;
+    let mut publish =
+        |seq: u64, query: CurrentQuery, trigger_ns: u64, once: bool| -> anyhow::Result<bool> {
+            let Some(frame) = source.capture(&args, seq, &query.category, &intrinsics)? else {
+                return Ok(false);
+            };
+            if once && frame.arrived.is_some() && frame.arrived == last_arrival {
+                return Ok(false);
+            }
+            last_arrival = frame.arrived;
+            let sample = frames.publisher.loan_slice_uninit(len)?;
+            // SAFETY: u8 has no invalid bit patterns and the slot is mapped, initialised memory
+            // (zero-filled at creation, or an earlier frame); every byte is overwritten below.
+            let mut sample = unsafe { sample.assume_init() };
+            let (rgb, depth) = split_frame_mut(
+                sample.payload_mut(),
+                args.width as usize,
+                args.height as usize,
+            )?;
+            rgb.copy_from_slice(&frame.rgb);
+            depth.copy_from_slice(&frame.depth_mm);
+            // A real camera's frame was captured when it arrived; a rendered one when asked for.
+            let (received_ns, capture_unix_ns) =
+                frame.arrived.unwrap_or((trigger_ns, unix_now_ns()));
+            let h: &mut Header = sample.user_header_mut();
+            *h = Header {
+                seq,
+                query_id: query.id,
+                capture_time_unix_ns: capture_unix_ns,
+                frame: frame.meta,
+                category: query.category,
+                ..Header::default()
+            };
+            h.mark_stage(Stage::Camera, received_ns);
+            sample.send()?;
+            frames.notify()?;
+            Ok(true)
         };
-        h.mark_stage(Stage::Camera, trigger_ns);
-        sample.send()?;
-        frames.notify()?;
-        Ok(())
-    };
 
-    let interval =
-        (!args.lockstep && args.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / args.fps));
+    // A GStreamer source is polled (its bus, its newest frame) every 2 ms; it paces itself.
+    let streaming = args.source.source == Source::Gst;
+    let interval = if streaming {
+        Some(GST_POLL)
+    } else {
+        (!args.lockstep && args.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / args.fps))
+    };
     let mut failure = None;
     // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
     rt.announce_ready();
@@ -276,8 +442,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 };
                 if args.lockstep {
                     seq = sample.user_header().seq;
-                    if let Err(e) = publish(seq, query, t) {
-                        log!(NAME, "frame {seq} failed: {e:#}");
+                    match publish(seq, query, t, false) {
+                        Ok(true) => {}
+                        Ok(false) => log!(NAME, "frame {seq}: no frame from the source yet"),
+                        Err(e) => log!(NAME, "frame {seq} failed: {e:#}"),
                     }
                     seq += 1;
                     if args.frames > 0 && seq >= args.frames {
@@ -285,12 +453,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     }
                 }
             },
-            Wake::Tick => {
-                if let Err(e) = publish(seq, query, now_ns()) {
+            Wake::Tick if streaming && args.lockstep => {
+                // Keeps the newest frame and the bus handled; queries publish.
+                if let Err(e) = source.capture(&args, seq, &query.category, &intrinsics) {
                     log!(NAME, "frame {seq} failed: {e:#}");
-                    if matches!(source, FrameSource::Folder(_)) && seq == 0 {
-                        failure = Some(e);
-                        return Flow::Stop;
+                }
+            }
+            Wake::Tick => {
+                match publish(seq, query, now_ns(), true) {
+                    Ok(true) => {}
+                    Ok(false) => return Flow::Continue,
+                    Err(e) => {
+                        log!(NAME, "frame {seq} failed: {e:#}");
+                        if args.source.source == Source::Folder && seq == 0 {
+                            failure = Some(e);
+                            return Flow::Stop;
+                        }
                     }
                 }
                 seq += 1;
