@@ -9,7 +9,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use sketchgrasp_e2e::{model_args, Scratch, Services, HEIGHT, WIDTH};
-use sketchgrasp_ipc_types::{frame_source, names, GraspDetections, Stage};
+use sketchgrasp_ipc_types::{frame_source, names, split_frame, GraspDetections, Stage};
 use sketchgrasp_service_runtime::{remove_run_leftovers, Flow, Runtime, Wake};
 
 const NODE: &str = env!("CARGO_BIN_EXE_sketchgrasp-e2e-node");
@@ -22,6 +22,9 @@ struct Seen {
     width: u32,
     height: u32,
     source: u32,
+    has_depth: u32,
+    /// The depth at the centre pixel, millimetres.
+    centre_depth_mm: u16,
 }
 
 /// Camera frames and detections received for `window`, after the first frame.
@@ -41,12 +44,16 @@ fn watch(prefix: &str, window: Duration) -> (Vec<Seen>, Vec<(u64, u64)>) {
             if let Wake::Input(_) = w {
                 while let Ok(Some(s)) = frames.subscriber.receive() {
                     let h = s.user_header();
+                    let (w, ht) = (h.frame.width as usize, h.frame.height as usize);
+                    let (_, depth) = split_frame(s.payload(), w, ht).unwrap();
                     seen.push(Seen {
                         at: Instant::now(),
                         seq: h.seq,
                         width: h.frame.width,
                         height: h.frame.height,
                         source: h.frame.source,
+                        has_depth: h.frame.has_depth,
+                        centre_depth_mm: depth[(ht / 2) * w + w / 2],
                     });
                     end.get_or_insert_with(|| Instant::now() + window);
                 }
@@ -74,10 +81,11 @@ fn watch(prefix: &str, window: Duration) -> (Vec<Seen>, Vec<(u64, u64)>) {
 
 /// The camera, both encoders, the detector and a sketch source (one query) on `pipeline`.
 fn graph(prefix: &str, pipeline: &str, fps: &str) -> Services {
-    graph_at(prefix, pipeline, fps, (WIDTH, HEIGHT))
+    graph_at(prefix, &["--pipeline", pipeline], fps, (WIDTH, HEIGHT))
 }
 
-fn graph_at(prefix: &str, pipeline: &str, fps: &str, (w, h): (u32, u32)) -> Services {
+/// [`graph`] with the camera's pipeline arguments and frame size given.
+fn graph_at(prefix: &str, pipelines: &[&str], fps: &str, (w, h): (u32, u32)) -> Services {
     let (w, h) = (w.to_string(), h.to_string());
     let model: Vec<String> = model_args();
     let model: Vec<&str> = model.iter().map(String::as_str).collect();
@@ -90,20 +98,10 @@ fn graph_at(prefix: &str, pipeline: &str, fps: &str, (w, h): (u32, u32)) -> Serv
     s.spawn("grasp-detector", &model);
     s.wait_lines(" ready", 3, WATCHDOG);
     s.spawn("sketch-source", &["--sketch", "builtin:banana"]);
+    let size = ["--width", &w, "--height", &h, "--fps", fps];
     s.spawn(
         "camera",
-        &[
-            "--source",
-            "gst",
-            "--pipeline",
-            pipeline,
-            "--width",
-            &w,
-            "--height",
-            &h,
-            "--fps",
-            fps,
-        ],
+        &[&["--source", "gst"], pipelines, &size[..]].concat(),
     );
     s
 }
@@ -119,6 +117,9 @@ fn a_videotestsrc_camera_feeds_the_graph_at_its_size_and_rate() {
 
     assert!(seen.iter().all(|f| (f.width, f.height) == (WIDTH, HEIGHT)));
     assert!(seen.iter().all(|f| f.source == frame_source::GSTREAMER));
+    assert!(seen
+        .iter()
+        .all(|f| f.has_depth == 0 && f.centre_depth_mm == 0));
     assert!(
         seen.windows(2).all(|p| p[1].seq == p[0].seq + 1),
         "seqs in order"
@@ -139,12 +140,8 @@ fn a_videotestsrc_camera_feeds_the_graph_at_its_size_and_rate() {
 fn appsink_to_image_encoder_latency() {
     for (w, h) in [(640, 480), (1280, 720)] {
         let prefix = format!("sge2e_gstlat_{w}_{}_", std::process::id());
-        let services = graph_at(
-            &prefix,
-            "videotestsrc is-live=true pattern=ball",
-            "10",
-            (w, h),
-        );
+        let pipeline = ["--pipeline", "videotestsrc is-live=true pattern=ball"];
+        let services = graph_at(&prefix, &pipeline, "10", (w, h));
         let (seen, detected) = watch(&prefix, Duration::from_secs(6));
         drop(services);
         let _ = remove_run_leftovers(&prefix);
@@ -209,6 +206,34 @@ fn a_video_file_plays_and_its_end_of_stream_is_retried() {
         seen.len()
     );
     assert!(seen.iter().all(|f| (f.width, f.height) == (WIDTH, HEIGHT)));
+    assert!(!detected.is_empty());
+}
+
+/// A depth stream beside the colour one: every frame carries its newest depth image.
+#[test]
+fn a_depth_pipeline_gives_the_frames_their_depth() {
+    let prefix = format!("sge2e_gstdepth_{}_", std::process::id());
+    let pipelines = [
+        "--pipeline",
+        "videotestsrc is-live=true pattern=ball",
+        "--depth-pipeline",
+        // 16-bit grey as a depth camera gives it: passed through, not converted.
+        "videotestsrc is-live=true pattern=white ! video/x-raw,format=GRAY16_LE",
+    ];
+    let services = graph_at(&prefix, &pipelines, "10", (WIDTH, HEIGHT));
+    let (seen, detected) = watch(&prefix, Duration::from_secs(2));
+    drop(services);
+    let _ = remove_run_leftovers(&prefix);
+    assert!(seen.len() >= 10, "{} frames", seen.len());
+    // videotestsrc paints white as luma 235 (limited range): 0xEBEB in GRAY16_LE, as
+    // `gst-launch-1.0 videotestsrc num-buffers=1 pattern=white ! video/x-raw,format=GRAY16_LE !
+    // filesink` writes it. The camera publishes it unchanged.
+    assert!(
+        seen.iter()
+            .all(|f| f.has_depth == 1 && f.centre_depth_mm == 0xEBEB),
+        "{:?}",
+        seen.iter().map(|f| f.centre_depth_mm).collect::<Vec<_>>()
+    );
     assert!(!detected.is_empty());
 }
 

@@ -2,7 +2,7 @@
 //! (`rtspsrc ! decodebin`), video files (`filesrc location=F ! decodebin`), vendor plugins.
 //!
 //! The user's pipeline is followed by `videorate ! videoconvert ! videoscale ! capsfilter` to RGB
-//! at the camera's size, then an appsink that keeps only the newest frame (a robot wants the
+//! at the camera's size (or to 16-bit depth in millimetres, for `--depth-pipeline`), then an appsink that keeps only the newest frame (a robot wants the
 //! current view, not a queue of old ones). Frames are copied out of GStreamer's buffer (its rows
 //! may be padded) when they arrive, stamped with the arrival time, and published by the camera's
 //! loop.
@@ -28,9 +28,34 @@ const SINK: &str = "sketchgrasp_sink";
 const FIRST_BACKOFF: Duration = Duration::from_millis(500);
 const MAX_BACKOFF: Duration = Duration::from_secs(8);
 
-/// One frame as it left the appsink: tightly packed RGB8 rows.
+/// What a pipeline delivers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pixels {
+    /// Colour: RGB8.
+    Rgb,
+    /// Depth in millimetres: GRAY16_LE, scaled with nearest neighbours (no invented depths at
+    /// object edges).
+    DepthMm,
+}
+
+impl Pixels {
+    fn caps_format(self) -> &'static str {
+        match self {
+            Pixels::Rgb => "RGB",
+            Pixels::DepthMm => "GRAY16_LE",
+        }
+    }
+    fn bytes(self) -> usize {
+        match self {
+            Pixels::Rgb => 3,
+            Pixels::DepthMm => 2,
+        }
+    }
+}
+
+/// One frame as it left the appsink: tightly packed rows (RGB8, or little-endian u16 depth).
 pub struct GstFrame {
-    pub rgb: Vec<u8>,
+    pub data: Vec<u8>,
     /// CLOCK_MONOTONIC and wall-clock time of its arrival at the appsink.
     pub arrived_ns: u64,
     pub arrived_unix_ns: u64,
@@ -42,6 +67,7 @@ pub struct GstSource {
     description: String,
     width: u32,
     height: u32,
+    pixels: Pixels,
     pipeline: gst::Element,
     latest: Arc<Mutex<Option<GstFrame>>>,
     /// Frames the appsink delivered since the pipeline (re)started.
@@ -51,7 +77,7 @@ pub struct GstSource {
 }
 
 /// The full pipeline description for the user's part.
-pub fn description(user: &str, width: u32, height: u32, max_fps: f64) -> String {
+pub fn description(user: &str, pixels: Pixels, width: u32, height: u32, max_fps: f64) -> String {
     // `videorate` drops frames above the camera's rate; it never duplicates them.
     let rate = if max_fps > 0.0 {
         format!(
@@ -61,14 +87,23 @@ pub fn description(user: &str, width: u32, height: u32, max_fps: f64) -> String 
     } else {
         String::new()
     };
+    let (format, scale) = match pixels {
+        Pixels::Rgb => (pixels.caps_format(), "videoscale"),
+        Pixels::DepthMm => (pixels.caps_format(), "videoscale method=nearest-neighbour"),
+    };
     format!(
-        "{user} ! {rate}videoconvert ! videoscale ! video/x-raw,format=RGB,width={width},height={height} \
+        "{user} ! {rate}videoconvert ! {scale} ! video/x-raw,format={format},width={width},height={height} \
          ! appsink name={SINK} max-buffers=1 drop=true sync=true"
     )
 }
 
-/// Copies an RGB sample's rows (GStreamer pads each to its stride) into a packed buffer.
-fn packed_rgb(sample: &gst::Sample, width: u32, height: u32) -> Result<Vec<u8>, String> {
+/// Copies a sample's rows (GStreamer pads each to its stride) into a packed buffer.
+fn packed(
+    sample: &gst::Sample,
+    pixels: Pixels,
+    width: u32,
+    height: u32,
+) -> Result<Vec<u8>, String> {
     let caps = sample.caps().ok_or("a sample without caps")?;
     let info = gst_video::VideoInfo::from_caps(caps).map_err(|e| e.to_string())?;
     if info.width() != width || info.height() != height {
@@ -81,7 +116,12 @@ fn packed_rgb(sample: &gst::Sample, width: u32, height: u32) -> Result<Vec<u8>, 
     let buffer = sample.buffer().ok_or("a sample without a buffer")?;
     let map = buffer.map_readable().map_err(|e| e.to_string())?;
     let stride = info.stride()[0] as usize;
-    pack_rows(map.as_slice(), stride, width as usize * 3, height as usize)
+    pack_rows(
+        map.as_slice(),
+        stride,
+        width as usize * pixels.bytes(),
+        height as usize,
+    )
 }
 
 /// `rows` rows of `row` bytes each, every `stride` bytes in `data`, packed.
@@ -101,7 +141,7 @@ fn pack_rows(data: &[u8], stride: usize, row: usize, rows: usize) -> Result<Vec<
 
 /// A bus error as one line: the element, GStreamer's message and its debug detail, with the
 /// cause named when it is a caps negotiation.
-fn describe(msg: &gst::Message, width: u32, height: u32) -> String {
+fn describe(msg: &gst::Message, pixels: Pixels, width: u32, height: u32) -> String {
     let gst::MessageView::Error(err) = msg.view() else {
         return format!("{msg:?}");
     };
@@ -115,7 +155,10 @@ fn describe(msg: &gst::Message, width: u32, height: u32) -> String {
         .map(|d| d.split_whitespace().collect::<Vec<_>>().join(" "))
         .unwrap_or_default();
     let cause = if debug.contains("not-negotiated") {
-        format!("caps cannot be negotiated to RGB {width}x{height}: ")
+        format!(
+            "caps cannot be negotiated to {} {width}x{height}: ",
+            pixels.caps_format()
+        )
     } else {
         String::new()
     };
@@ -126,16 +169,17 @@ impl GstSource {
     /// Parses and starts the pipeline and waits for its first frame (up to `first_frame`).
     pub fn start(
         user: &str,
+        pixels: Pixels,
         width: u32,
         height: u32,
         max_fps: f64,
         first_frame: Duration,
     ) -> anyhow::Result<Self> {
         gst::init().context("GStreamer does not initialise")?;
-        let description = description(user, width, height, max_fps);
+        let description = description(user, pixels, width, height, max_fps);
         let latest: Arc<Mutex<Option<GstFrame>>> = Arc::default();
         let delivered: Arc<AtomicU64> = Arc::default();
-        let pipeline = build(&description, width, height, &latest, &delivered).map_err(|e| {
+        let pipeline = build(&description, pixels, (width, height), &latest, &delivered).map_err(|e| {
             // An encoded stream cannot be linked to the conversion to RGB.
             let hint = if e.to_string().contains("could not link") {
                 " (the pipeline must end in raw video: add `! decodebin` after an encoded source)"
@@ -148,6 +192,7 @@ impl GstSource {
             description,
             width,
             height,
+            pixels,
             pipeline,
             latest,
             delivered,
@@ -159,7 +204,7 @@ impl GstSource {
     }
 
     fn wait_first_frame(&mut self, user: &str, timeout: Duration) -> anyhow::Result<()> {
-        let (width, height) = (self.width, self.height);
+        let (pixels, width, height) = (self.pixels, self.width, self.height);
         let bus = self.pipeline.bus().context("the pipeline has no bus")?;
         if self.pipeline.set_state(gst::State::Playing).is_err() {
             // The reason is on the bus.
@@ -169,7 +214,7 @@ impl GstSource {
             ) {
                 bail!(
                     "the GStreamer pipeline {user:?} does not start: {}",
-                    describe(&msg, width, height)
+                    describe(&msg, pixels, width, height)
                 );
             }
             bail!("the GStreamer pipeline {user:?} does not start");
@@ -192,7 +237,7 @@ impl GstSource {
                 }
                 _ => bail!(
                     "the GStreamer pipeline {user:?} failed: {}",
-                    describe(&msg, width, height)
+                    describe(&msg, pixels, width, height)
                 ),
             }
         }
@@ -210,7 +255,7 @@ impl GstSource {
             if let Some(msg) = bus.pop_filtered(&[gst::MessageType::Error, gst::MessageType::Eos]) {
                 let what = match msg.view() {
                     gst::MessageView::Eos(_) => "end of stream".to_string(),
-                    _ => describe(&msg, self.width, self.height),
+                    _ => describe(&msg, self.pixels, self.width, self.height),
                 };
                 log!(
                     NAME,
@@ -247,8 +292,14 @@ impl GstSource {
     }
 
     fn restart(&mut self) -> anyhow::Result<()> {
-        let (w, h) = (self.width, self.height);
-        self.pipeline = build(&self.description, w, h, &self.latest, &self.delivered)?;
+        let size = (self.width, self.height);
+        self.pipeline = build(
+            &self.description,
+            self.pixels,
+            size,
+            &self.latest,
+            &self.delivered,
+        )?;
         self.pipeline
             .set_state(gst::State::Playing)
             .map(|_| ())
@@ -259,8 +310,8 @@ impl GstSource {
 /// The pipeline of `description`, its appsink delivering into `latest`.
 fn build(
     description: &str,
-    width: u32,
-    height: u32,
+    pixels: Pixels,
+    (width, height): (u32, u32),
     latest: &Arc<Mutex<Option<GstFrame>>>,
     delivered: &Arc<AtomicU64>,
 ) -> anyhow::Result<gst::Element> {
@@ -276,12 +327,12 @@ fn build(
             .new_sample(move |sink| {
                 let (arrived_ns, arrived_unix_ns) = (now_ns(), unix_now_ns());
                 let sample = sink.pull_sample().map_err(|_| gst::FlowError::Eos)?;
-                match packed_rgb(&sample, width, height) {
-                    Ok(rgb) => {
+                match packed(&sample, pixels, width, height) {
+                    Ok(data) => {
                         count.fetch_add(1, Ordering::Relaxed);
                         if let Ok(mut s) = slot.lock() {
                             *s = Some(GstFrame {
-                                rgb,
+                                data,
                                 arrived_ns,
                                 arrived_unix_ns,
                             });
@@ -324,9 +375,11 @@ mod tests {
 
     #[test]
     fn the_description_ends_in_rgb_at_the_camera_size() {
-        let d = description("videotestsrc", 320, 240, 10.0);
+        let d = description("videotestsrc", Pixels::Rgb, 320, 240, 10.0);
         assert!(d.starts_with("videotestsrc ! videorate drop-only=true max-rate=10 ! "));
         assert!(d.contains("video/x-raw,format=RGB,width=320,height=240"));
-        assert!(!description("videotestsrc", 320, 240, 0.0).contains("videorate"));
+        assert!(!description("videotestsrc", Pixels::Rgb, 320, 240, 0.0).contains("videorate"));
+        let d = description("v4l2src", Pixels::DepthMm, 320, 240, 10.0);
+        assert!(d.contains("videoscale method=nearest-neighbour ! video/x-raw,format=GRAY16_LE"));
     }
 }

@@ -50,6 +50,11 @@ pub struct SourceArgs {
     /// `filesrc location=clip.mkv ! decodebin`, `rtspsrc location=rtsp://host/stream ! decodebin`.
     #[arg(long)]
     pub pipeline: Option<String>,
+    /// GStreamer pipeline of the depth stream that goes with `--pipeline` (16-bit millimetres,
+    /// e.g. a depth camera's plugin); its newest frame is published with each colour frame.
+    /// Without it frames have no depth and the executor grasps on the table plane.
+    #[arg(long)]
+    pub depth_pipeline: Option<String>,
     /// Calibration of the real camera (ROS camera_info or OpenCV YAML) for folder and GStreamer
     /// frames; without it, RealSense-like intrinsics for the frame size.
     #[arg(long)]
@@ -77,6 +82,9 @@ impl SourceArgs {
         if let Some(p) = &self.pipeline {
             argv.extend(["--pipeline".into(), p.clone()]);
         }
+        if let Some(p) = &self.depth_pipeline {
+            argv.extend(["--depth-pipeline".into(), p.clone()]);
+        }
         if let Some(c) = &self.calib {
             argv.extend(["--calib".into(), abs(c)]);
         }
@@ -93,6 +101,9 @@ impl SourceArgs {
             Source::Gst if !cfg!(feature = "gstreamer") => bail!(
                 "this build has no GStreamer support: build with `--features gstreamer` (docs/cameras.md)"
             ),
+            Source::Synthetic | Source::Folder if self.depth_pipeline.is_some() => {
+                bail!("--depth-pipeline goes with --source gst")
+            }
             _ => {}
         }
         if let Some(c) = &self.calib {
@@ -151,6 +162,8 @@ enum FrameSource {
 struct GstState {
     source: gst::GstSource,
     newest: Option<std::rc::Rc<gst::GstFrame>>,
+    depth: Option<gst::GstSource>,
+    newest_depth: Option<std::rc::Rc<gst::GstFrame>>,
 }
 
 /// One captured frame before it goes into shared memory.
@@ -193,11 +206,26 @@ impl FrameSource {
                 let pipeline = args.source.pipeline.as_deref().unwrap_or_default();
                 let timeout = Duration::try_from_secs_f64(args.first_frame_timeout_s)
                     .context("--first-frame-timeout-s must be a positive number of seconds")?;
-                let source =
-                    gst::GstSource::start(pipeline, args.width, args.height, args.fps, timeout)?;
+                let start = |pipeline: &str, pixels| {
+                    gst::GstSource::start(
+                        pipeline,
+                        pixels,
+                        args.width,
+                        args.height,
+                        args.fps,
+                        timeout,
+                    )
+                };
+                let source = start(pipeline, gst::Pixels::Rgb)?;
+                let depth = match &args.source.depth_pipeline {
+                    Some(p) => Some(start(p, gst::Pixels::DepthMm).context("the depth stream")?),
+                    None => None,
+                };
                 Ok(Self::Gst(std::cell::RefCell::new(GstState {
                     source,
                     newest: None,
+                    depth,
+                    newest_depth: None,
                 })))
             }
             #[cfg(not(feature = "gstreamer"))]
@@ -318,16 +346,28 @@ impl FrameSource {
             }
             #[cfg(feature = "gstreamer")]
             Self::Gst(state) => {
-                let mut state = state.borrow_mut();
+                let state = &mut *state.borrow_mut();
                 if let Some(f) = state.source.poll() {
                     state.newest = Some(std::rc::Rc::new(f));
                 }
-                Ok(state.newest.clone().map(|f| {
-                    let mut c =
-                        Self::real_frame(args, f.rgb.clone(), frame_source::GSTREAMER, *intrinsics);
-                    c.arrived = Some((f.arrived_ns, f.arrived_unix_ns));
-                    c
-                }))
+                if let Some(f) = state.depth.as_mut().and_then(gst::GstSource::poll) {
+                    state.newest_depth = Some(std::rc::Rc::new(f));
+                }
+                let Some(f) = state.newest.clone() else {
+                    return Ok(None);
+                };
+                let mut c =
+                    Self::real_frame(args, f.data.clone(), frame_source::GSTREAMER, *intrinsics);
+                c.arrived = Some((f.arrived_ns, f.arrived_unix_ns));
+                if let Some(d) = &state.newest_depth {
+                    c.depth_mm = d
+                        .data
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                        .collect();
+                    c.meta.has_depth = 1;
+                }
+                Ok(Some(c))
             }
         }
     }
