@@ -2,6 +2,7 @@
 //! synthetic world.
 
 use super::*;
+use crate::tests::{decide_one, planner_with};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use sketchgrasp_ipc_types::{
     depth_source, frame_source, outcome_status, Category, FrameMeta, GraspRect,
@@ -340,13 +341,7 @@ fn without_depth_the_grasp_stands_on_the_configured_table() {
     let mut robot = SimulatedRobot::default();
     let cup = Category::new("cup").unwrap();
     // 60 px at the cup's 0.7 − 0.091 = 0.609 m: 6.09 cm, 100 px right of the centre.
-    let d = decide(
-        &detections(&[across(420.0, 60.0)]),
-        Some(&frame),
-        &cup,
-        &cfg,
-        &mut robot,
-    );
+    let d = decide_one(&[across(420.0, 60.0)], &frame, &cup, &cfg);
     assert_eq!(d.outcome.depth_source, depth_source::PLANE);
     assert_eq!(d.outcome.status, outcome_status::UNJUDGED);
     assert_eq!(d.approach, Some(ApproachSource::TableNormal));
@@ -367,20 +362,8 @@ fn without_depth_the_grasp_stands_on_the_configured_table() {
     let z = d.command.unwrap().position_base_m[2];
     assert!((z - FALLBACK_GRASP_HEIGHT_M).abs() < 1e-9, "{z}");
     // A raised table (--table-height 0.2): everything 0.2 m up, the camera still above it.
-    let raised = ExecutorConfig {
-        planner: PlannerConfig {
-            table_height_m: 0.2,
-            ..PlannerConfig::default()
-        },
-        ..ExecutorConfig::default()
-    };
-    let d = decide(
-        &detections(&[across(320.0, 54.0)]),
-        Some(&frame),
-        &cup,
-        &raised,
-        &mut robot,
-    );
+    let raised = planner_with(|p| p.table_height_m = 0.2);
+    let d = decide_one(&[across(320.0, 54.0)], &frame, &cup, &raised);
     let p = Vector3::from(d.command.unwrap().position_base_m);
     assert!((p - Vector3::new(0.5, 0.0, 0.291)).norm() < 1e-9, "{p}");
 
@@ -389,13 +372,7 @@ fn without_depth_the_grasp_stands_on_the_configured_table() {
         depth: DepthMode::Frame,
         ..ExecutorConfig::default()
     };
-    let d = decide(
-        &detections(&[across(320.0, 54.0)]),
-        Some(&frame),
-        &cup,
-        &frame_only,
-        &mut robot,
-    );
+    let d = decide_one(&[across(320.0, 54.0)], &frame, &cup, &frame_only);
     assert_eq!(d.outcome.depth_source, depth_source::FRAME);
     assert_eq!(d.outcome.status, outcome_status::REJECTED);
     assert!(
@@ -404,33 +381,15 @@ fn without_depth_the_grasp_stands_on_the_configured_table() {
         d.rejected
     );
     // The camera below the table: no plane to plan on.
-    let below = ExecutorConfig {
-        planner: PlannerConfig {
-            table_height_m: 0.8,
-            ..PlannerConfig::default()
-        },
-        ..ExecutorConfig::default()
-    };
-    let d = decide(
-        &detections(&[across(320.0, 54.0)]),
-        Some(&frame),
-        &cup,
-        &below,
-        &mut robot,
-    );
+    let below = planner_with(|p| p.table_height_m = 0.8);
+    let d = decide_one(&[across(320.0, 54.0)], &frame, &cup, &below);
     assert!(
         matches!(d.rejected[..], [(0, PlanError::NoTablePlane)]),
         "{:?}",
         d.rejected
     );
     // Too wide at that height is still too wide; no grasps is still no grasp (from the plane).
-    let d = decide(
-        &detections(&[across(320.0, 120.0)]),
-        Some(&frame),
-        &cup,
-        &cfg,
-        &mut robot,
-    );
+    let d = decide_one(&[across(320.0, 120.0)], &frame, &cup, &cfg);
     assert!(
         matches!(d.rejected[..], [(0, PlanError::TooWide { .. })]),
         "{:?}",

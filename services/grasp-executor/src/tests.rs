@@ -6,6 +6,24 @@ use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_world::{Scene, SceneConfig};
 
 /// The planner tests' camera: 600 px focal length, centred on a 640×480 image.
+/// `decide` on `grasps` with a fresh simulated robot (it only caches the scene it judges by).
+pub(crate) fn decide_one(
+    grasps: &[GraspRect],
+    frame: &DepthFrame,
+    category: &Category,
+    cfg: &ExecutorConfig,
+) -> Decision {
+    let mut robot = SimulatedRobot::default();
+    decide(&detections(grasps), Some(frame), category, cfg, &mut robot)
+}
+
+/// The default executor with its planner changed by `f`.
+pub(crate) fn planner_with(f: impl FnOnce(&mut PlannerConfig)) -> ExecutorConfig {
+    let mut cfg = ExecutorConfig::default();
+    f(&mut cfg.planner);
+    cfg
+}
+
 pub(crate) fn k() -> Intrinsics {
     Intrinsics {
         fx: 600.0,
@@ -388,13 +406,7 @@ fn a_colliding_top_grasp_falls_through_to_the_next() {
     let mut robot = SimulatedRobot::default();
     let cat = Category::new("banana").unwrap();
     // 30 px at 0.67 m ≈ 3.4 cm: narrower than the 4 cm block; 54 px ≈ 6 cm clears it.
-    let d = decide(
-        &detections(&[across(30.0), across(54.0)]),
-        Some(&frame),
-        &cat,
-        &cfg,
-        &mut robot,
-    );
+    let d = decide_one(&[across(30.0), across(54.0)], &frame, &cat, &cfg);
     assert_eq!(d.executed, Some(1));
     assert!(
         matches!(d.rejected[..], [(0, PlanError::FingerCollision(_))]),
@@ -421,13 +433,7 @@ fn a_colliding_top_grasp_falls_through_to_the_next() {
         max_attempts: 1,
         ..ExecutorConfig::default()
     };
-    let d = decide(
-        &detections(&[across(30.0), across(54.0)]),
-        Some(&frame),
-        &cat,
-        &one,
-        &mut robot,
-    );
+    let d = decide_one(&[across(30.0), across(54.0)], &frame, &cat, &one);
     assert!(d.command.is_none() && d.rejected.len() == 1);
 }
 
@@ -439,20 +445,13 @@ fn a_grasp_on_the_bare_table_falls_through_to_one_on_the_object() {
         depth_mm: &depth,
     };
     let cat = Category::new("banana").unwrap();
-    let mut robot = SimulatedRobot::default();
     // 150 px right of the block: only table under it.
     let table_only = GraspRect {
         x: 470.0,
         ..across(54.0)
     };
     let cfg = ExecutorConfig::default();
-    let d = decide(
-        &detections(&[table_only, across(54.0)]),
-        Some(&frame),
-        &cat,
-        &cfg,
-        &mut robot,
-    );
+    let d = decide_one(&[table_only, across(54.0)], &frame, &cat, &cfg);
     assert_eq!(d.executed, Some(1), "{:?}", d.rejected);
     match d.rejected[..] {
         [(0, PlanError::OnTable { height_mm, min_mm })] => assert!(
@@ -476,20 +475,8 @@ fn a_grasp_on_the_bare_table_falls_through_to_one_on_the_object() {
     )
     .unwrap();
     assert!((p.depth_m - 0.67).abs() < 1e-3);
-    let off = ExecutorConfig {
-        planner: PlannerConfig {
-            min_object_height_m: 0.0,
-            ..PlannerConfig::default()
-        },
-        ..ExecutorConfig::default()
-    };
-    let d = decide(
-        &detections(&[table_only]),
-        Some(&frame),
-        &cat,
-        &off,
-        &mut robot,
-    );
+    let off = planner_with(|p| p.min_object_height_m = 0.0);
+    let d = decide_one(&[table_only], &frame, &cat, &off);
     assert!(
         d.rejected
             .iter()
