@@ -137,17 +137,6 @@ pub struct Intrinsics {
     pub cy: f32,
 }
 
-/// Where a frame came from; decides whether the simulated robot can judge a grasp.
-pub mod frame_source {
-    pub const UNKNOWN: u32 = 0;
-    /// `Scene::generate(config, scene_seed)`: the executor can regenerate the ground truth.
-    pub const SYNTHETIC: u32 = 1;
-    pub const IMAGE_FOLDER: u32 = 2;
-    pub const REPLAY: u32 = 3;
-    /// A GStreamer pipeline: a webcam, an RTSP stream, a video file.
-    pub const GSTREAMER: u32 = 4;
-}
-
 /// What the camera saw: image size, intrinsics and source. Copied into every downstream header so
 /// that the detector and the executor know the frame without opening it.
 #[repr(C)]
@@ -166,6 +155,36 @@ pub struct FrameMeta {
     /// Synthetic source: scene size asked of the world (may differ from the frame if scaled).
     pub scene_width: u32,
     pub scene_height: u32,
+}
+
+impl Intrinsics {
+    /// From `[fx, fy, cx, cy]`.
+    pub fn from_array([fx, fy, cx, cy]: [f32; 4]) -> Self {
+        Self { fx, fy, cx, cy }
+    }
+}
+
+impl FrameMeta {
+    /// A rendered frame of the synthetic world, with depth: its size, pinhole `[fx, fy, cx,
+    /// cy]`, and the seed and size of its scene, from which a consumer regenerates the ground
+    /// truth (`Scene::generate`).
+    pub fn synthetic(
+        (width, height): (u32, u32),
+        pinhole: [f32; 4],
+        scene_seed: u64,
+        (scene_width, scene_height): (u32, u32),
+    ) -> Self {
+        FrameMeta {
+            width,
+            height,
+            intrinsics: Intrinsics::from_array(pinhole),
+            source: frame_source::SYNTHETIC,
+            has_depth: 1,
+            scene_seed,
+            scene_width,
+            scene_height,
+        }
+    }
 }
 
 /// Shape of an f32 tensor payload, NHWC with N = 1 (`[f32]` services only).
@@ -379,47 +398,63 @@ pub struct GraspCommand {
     pub grasp: GraspRect,
 }
 
-/// How a grasp attempt ended.
-pub mod outcome_status {
-    /// The grasp is on the sketched object at a valid angle (the world's judge).
-    pub const HIT: u32 = 1;
-    /// The grasp was executed but missed the sketched object.
-    pub const MISS: u32 = 2;
-    /// The detector found nothing.
-    pub const NO_GRASP: u32 = 3;
-    /// The planner rejected the grasp (no depth, too wide, collision).
-    pub const REJECTED: u32 = 4;
-    /// Executed, but no ground truth to judge it by (real camera, image folder).
-    pub const UNJUDGED: u32 = 5;
+/// A module of `u32` codes, each with the word that `name` gives for logs and JSON.
+macro_rules! codes {
+    ($(#[$doc:meta])* mod $module:ident {
+        $($(#[$code_doc:meta])* $code:ident = $value:literal, $word:literal;)*
+    }) => {
+        $(#[$doc])*
+        pub mod $module {
+            $($(#[$code_doc])* pub const $code: u32 = $value;)*
 
-    /// The status as a word, for logs and JSON.
-    pub fn name(status: u32) -> &'static str {
-        match status {
-            HIT => "hit",
-            MISS => "miss",
-            NO_GRASP => "no grasp",
-            REJECTED => "rejected",
-            UNJUDGED => "unjudged",
-            _ => "unknown",
+            /// The code as a word, for logs and JSON ("unknown" for any other value).
+            pub fn name(code: u32) -> &'static str {
+                match code {
+                    $($code => $word,)*
+                    _ => "unknown",
+                }
+            }
         }
+    };
+}
+
+codes! {
+    /// Where a frame came from; decides whether the simulated robot can judge a grasp.
+    mod frame_source {
+        UNKNOWN = 0, "unknown";
+        /// `Scene::generate(config, scene_seed)`: the executor can regenerate the ground truth.
+        SYNTHETIC = 1, "synthetic";
+        IMAGE_FOLDER = 2, "image folder";
+        REPLAY = 3, "replay";
+        /// A GStreamer pipeline: a webcam, an RTSP stream, a video file.
+        GSTREAMER = 4, "gstreamer";
     }
 }
 
-/// Where the executor took a frame's grasp depth from.
-pub mod depth_source {
-    /// The frame's depth image (and the table plane fitted to it).
-    pub const FRAME: u32 = 0;
-    /// No depth: the camera ray through the grasp's centre met the configured table plane, raised
-    /// by the sketched category's typical height.
-    pub const PLANE: u32 = 1;
+codes! {
+    /// How a grasp attempt ended.
+    mod outcome_status {
+        /// The grasp is on the sketched object at a valid angle (the world's judge).
+        HIT = 1, "hit";
+        /// The grasp was executed but missed the sketched object.
+        MISS = 2, "miss";
+        /// The detector found nothing.
+        NO_GRASP = 3, "no grasp";
+        /// The planner rejected the grasp (no depth, too wide, collision).
+        REJECTED = 4, "rejected";
+        /// Executed, but no ground truth to judge it by (real camera, image folder).
+        UNJUDGED = 5, "unjudged";
+    }
+}
 
-    /// The source as a word, for logs and JSON.
-    pub fn name(source: u32) -> &'static str {
-        match source {
-            FRAME => "frame",
-            PLANE => "plane",
-            _ => "unknown",
-        }
+codes! {
+    /// Where the executor took a frame's grasp depth from.
+    mod depth_source {
+        /// The frame's depth image (and the table plane fitted to it).
+        FRAME = 0, "frame";
+        /// No depth: the camera ray through the grasp's centre met the configured table plane,
+        /// raised by the sketched category's typical height.
+        PLANE = 1, "plane";
     }
 }
 

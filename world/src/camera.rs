@@ -20,6 +20,11 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// `[fx, fy, cx, cy]`.
+    pub fn pinhole(&self) -> [f32; 4] {
+        [self.fx, self.fy, self.cx, self.cy]
+    }
+
     /// A RealSense-D435-like colour camera: fx = fy = 615 at 640 px wide, scaled with the width so
     /// the horizontal field of view (≈ 55°) is the same at every size; principal point at the centre.
     pub fn realsense_like(width: u32, height: u32) -> Self {

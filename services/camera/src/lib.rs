@@ -237,15 +237,9 @@ impl FrameSource {
     fn real_intrinsics(args: &Args) -> anyhow::Result<Intrinsics> {
         Ok(match &args.source.calib {
             Some(path) => calib::load(path)?.intrinsics_at(args.width, args.height),
-            None => {
-                let k = sketchgrasp_world::Intrinsics::realsense_like(args.width, args.height);
-                Intrinsics {
-                    fx: k.fx,
-                    fy: k.fy,
-                    cx: k.cx,
-                    cy: k.cy,
-                }
-            }
+            None => Intrinsics::from_array(
+                sketchgrasp_world::Intrinsics::realsense_like(args.width, args.height).pinhole(),
+            ),
         })
     }
 
@@ -300,23 +294,13 @@ impl FrameSource {
                     }
                 }
                 let scene = chosen.expect("the loop always picks a scene");
-                let k = scene.intrinsics;
                 Ok(Some(Captured {
-                    meta: FrameMeta {
-                        width: scene.width,
-                        height: scene.height,
-                        intrinsics: Intrinsics {
-                            fx: k.fx,
-                            fy: k.fy,
-                            cx: k.cx,
-                            cy: k.cy,
-                        },
-                        source: frame_source::SYNTHETIC,
-                        has_depth: 1,
-                        scene_seed: scene.seed,
-                        scene_width: config.width,
-                        scene_height: config.height,
-                    },
+                    meta: FrameMeta::synthetic(
+                        (scene.width, scene.height),
+                        scene.intrinsics.pinhole(),
+                        scene.seed,
+                        (config.width, config.height),
+                    ),
                     rgb: scene.rgb,
                     depth_mm: scene.depth_mm,
                     arrived: None,

@@ -4,10 +4,8 @@
 use super::*;
 use crate::tests::{decide_one, planner_with};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
-use sketchgrasp_ipc_types::{
-    depth_source, frame_source, outcome_status, Category, FrameMeta, GraspRect,
-};
-use sketchgrasp_ipc_types::{Intrinsics, MAX_DETECTIONS};
+use sketchgrasp_ipc_types::MAX_DETECTIONS;
+use sketchgrasp_ipc_types::{depth_source, outcome_status, Category, FrameMeta, GraspRect};
 use sketchgrasp_world::{Scene, SceneConfig};
 
 fn detections(grasps: &[GraspRect]) -> GraspDetections {
@@ -32,21 +30,10 @@ fn world_extrinsic(scene: &Scene) -> Isometry3<f64> {
 }
 
 fn meta(scene: &Scene, seed: u64, has_depth: u32) -> FrameMeta {
-    let k = scene.intrinsics;
+    let size = (scene.width, scene.height);
     FrameMeta {
-        width: scene.width,
-        height: scene.height,
-        intrinsics: Intrinsics {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        },
-        source: frame_source::SYNTHETIC,
         has_depth,
-        scene_seed: seed,
-        scene_width: scene.width,
-        scene_height: scene.height,
+        ..FrameMeta::synthetic(size, scene.intrinsics.pinhole(), seed, size)
     }
 }
 
@@ -319,6 +306,19 @@ fn flat_meta(has_depth: u32) -> FrameMeta {
     }
 }
 
+/// The 54 px grasp across the image centre, planned on `table` with its point `h` up.
+fn plan_across(cfg: &PlannerConfig, table: &Plane, h: f64, along_normal: bool) -> PlannedGrasp {
+    plan_on_plane(
+        &across(320.0, 54.0),
+        &crate::tests::k(),
+        cfg,
+        table,
+        h,
+        along_normal,
+    )
+    .unwrap()
+}
+
 fn across(x: f32, w_px: f32) -> GraspRect {
     GraspRect {
         x,
@@ -414,28 +414,12 @@ fn without_depth_the_fingers_are_checked_against_the_table_plane() {
     // Against the normal the fingertips stop the clearance above the table: a 3 cm grasp point
     // lets them reach 1.5 cm past it, a 1.1 cm one only 3 mm, and both pass.
     for (h, tip) in [(0.03, f.insertion_m), (0.011, 0.011 - f.table_clearance_m)] {
-        let p = plan_on_plane(
-            &across(320.0, 54.0),
-            &crate::tests::k(),
-            &cfg,
-            &table,
-            h,
-            true,
-        )
-        .unwrap();
+        let p = plan_across(&cfg, &table, h, true);
         assert!((p.tip_m - tip).abs() < 1e-12, "{h}: {}", p.tip_m);
         assert_eq!(check_fingers_on_plane(&p, &table, f), Ok(()));
     }
     // A grasp point 2 mm up: the fingertips cannot stay clear of the table.
-    let low = plan_on_plane(
-        &across(320.0, 54.0),
-        &crate::tests::k(),
-        &cfg,
-        &table,
-        0.002,
-        true,
-    )
-    .unwrap();
+    let low = plan_across(&cfg, &table, 0.002, true);
     assert_eq!(low.tip_m, 0.0);
     match check_fingers_on_plane(&low, &table, f) {
         Err(PlanError::TableCollision { height_mm, .. }) => {
@@ -455,15 +439,7 @@ fn without_depth_the_fingers_are_checked_against_the_table_plane() {
         ..PlannerConfig::default()
     };
     let table = table_plane_in_camera(&tilted.t_base_from_camera, 0.0).unwrap();
-    let p = plan_on_plane(
-        &across(320.0, 54.0),
-        &crate::tests::k(),
-        &tilted,
-        &table,
-        0.011,
-        false,
-    )
-    .unwrap();
+    let p = plan_across(&tilted, &table, 0.011, false);
     assert_eq!(p.approach_source, ApproachSource::OpticalAxis);
     assert!((p.tip_m - 0.003).abs() < 1e-12, "{}", p.tip_m);
     let boxes = collision::finger_boxes(&p.t_camera_from_tool, p.width_m, p.tip_m, f);
@@ -478,25 +454,9 @@ fn without_depth_the_fingers_are_checked_against_the_table_plane() {
     }
     assert!((lowest - 0.0023).abs() < 2e-4, "{lowest}");
     // Against the normal, the same grasp passes.
-    let p = plan_on_plane(
-        &across(320.0, 54.0),
-        &crate::tests::k(),
-        &tilted,
-        &table,
-        0.011,
-        true,
-    )
-    .unwrap();
+    let p = plan_across(&tilted, &table, 0.011, true);
     assert_eq!(check_fingers_on_plane(&p, &table, f), Ok(()));
-    let p = plan_on_plane(
-        &across(320.0, 54.0),
-        &crate::tests::k(),
-        &tilted,
-        &table,
-        0.011,
-        false,
-    )
-    .unwrap();
+    let p = plan_across(&tilted, &table, 0.011, false);
     assert!(matches!(
         check_fingers_on_plane(&p, &table, f),
         Err(PlanError::TableCollision { height_mm, .. }) if (height_mm - lowest * 1e3).abs() < 1e-6

@@ -1,6 +1,6 @@
 use super::*;
 use nalgebra::Vector3;
-use sketchgrasp_ipc_types::{frame_source, outcome_status, Category, FrameMeta, GraspRect, Stage};
+use sketchgrasp_ipc_types::{outcome_status, Category, FrameMeta, GraspRect, Stage};
 use sketchgrasp_ipc_types::{Intrinsics, MAX_DETECTIONS};
 use sketchgrasp_model::grasp::Grasp;
 use sketchgrasp_world::{Scene, SceneConfig};
@@ -49,22 +49,12 @@ fn detections(grasps: &[GraspRect]) -> GraspDetections {
 fn synthetic(seed: u64) -> (Scene, FrameMeta) {
     let cfg = SceneConfig::with_size(640, 480);
     let s = Scene::generate(&cfg, seed).unwrap();
-    let k = s.intrinsics;
-    let meta = FrameMeta {
-        width: s.width,
-        height: s.height,
-        intrinsics: Intrinsics {
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        },
-        source: frame_source::SYNTHETIC,
-        has_depth: 1,
-        scene_seed: seed,
-        scene_width: cfg.width,
-        scene_height: cfg.height,
-    };
+    let meta = FrameMeta::synthetic(
+        (s.width, s.height),
+        s.intrinsics.pinhole(),
+        seed,
+        (cfg.width, cfg.height),
+    );
     (s, meta)
 }
 
@@ -604,15 +594,7 @@ fn flags_become_a_config_and_bad_ones_are_refused() {
     let o = Args::try_parse_from(["x", "--prefix", "p", "--approach", "optical"]).unwrap();
     assert!(!o.config().unwrap().table_normal);
     assert_eq!((c.depth, c.planner.table_height_m), (DepthMode::Auto, 0.0));
-    let p = [
-        "x",
-        "--prefix",
-        "p",
-        "--depth",
-        "plane",
-        "--table-height",
-        "-0.05",
-    ];
+    let p = "x --prefix p --depth plane --table-height -0.05".split(' ');
     let p = Args::try_parse_from(p).unwrap().config().unwrap();
     assert_eq!(
         (p.depth, p.planner.table_height_m),
@@ -620,15 +602,9 @@ fn flags_become_a_config_and_bad_ones_are_refused() {
     );
     for bad in [
         &["x", "--prefix", "p", "--table-height", "nan"][..],
-        &[
-            "x",
-            "--prefix",
-            "p",
-            "--depth",
-            "plane",
-            "--table-height",
-            "0.7",
-        ],
+        &"x --prefix p --depth plane --table-height 0.7"
+            .split(' ')
+            .collect::<Vec<_>>(),
         &["x", "--prefix", "p", "--depth", "sonar"],
     ] {
         let a = Args::try_parse_from(bad);
