@@ -43,21 +43,21 @@ pub struct SourceArgs {
     #[arg(long, value_enum, default_value = "synthetic")]
     pub source: Source,
     /// Folder of PNG/JPEG images (`--source folder`), published in name order, looping.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     pub folder: Option<PathBuf>,
     /// GStreamer pipeline for `--source gst`, up to its last element: the camera appends the
     /// conversion to RGB at the frame size and an appsink. E.g. `v4l2src device=/dev/video0`,
     /// `filesrc location=clip.mkv ! decodebin`, `rtspsrc location=rtsp://host/stream ! decodebin`.
-    #[arg(long)]
+    #[arg(long, value_name = "PIPELINE")]
     pub pipeline: Option<String>,
     /// GStreamer pipeline of the depth stream that goes with `--pipeline` (16-bit millimetres,
     /// e.g. a depth camera's plugin); its newest frame is published with each colour frame.
     /// Without it frames have no depth and the executor grasps on the table plane.
-    #[arg(long)]
+    #[arg(long, value_name = "PIPELINE")]
     pub depth_pipeline: Option<String>,
     /// Calibration of the real camera (ROS camera_info or OpenCV YAML) for folder and GStreamer
     /// frames; without it, RealSense-like intrinsics for the frame size.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE.yaml")]
     pub calib: Option<PathBuf>,
 }
 

@@ -300,115 +300,117 @@ fn missing_keys_are_named() {
     );
 }
 
+/// Each changed file is refused with exactly its message.
+fn assert_refused<S: Into<String>>(cases: impl IntoIterator<Item = (String, S)>) {
+    for (t, want) in cases {
+        assert_eq!(parse_error(&t), want.into(), "{t}");
+    }
+}
+
 #[test]
 fn bad_focal_lengths_are_named() {
     let ros = text(ROS);
-    for (bad, shown) in [
-        (".nan", "NaN"),
-        (".inf", "inf"),
-        ("-621.38027", "-621.38027"),
-        ("0.", "0"),
-    ] {
-        let t = ros.replacen("621.38027", bad, 1);
-        assert_eq!(
-            parse_error(&t),
-            format!("camera_matrix: fx is {shown}; a focal length must be finite and positive")
-        );
-    }
-    let t = ros.replacen("622.02475", "-1", 1);
-    assert_eq!(
-        parse_error(&t),
-        "camera_matrix: fy is -1; a focal length must be finite and positive"
+    let fx = |bad: &str, shown: &str| {
+        (
+            ros.replacen("621.38027", bad, 1),
+            format!("camera_matrix: fx is {shown}; a focal length must be finite and positive"),
+        )
+    };
+    let fy = (
+        ros.replacen("622.02475", "-1", 1),
+        "camera_matrix: fy is -1; a focal length must be finite and positive".to_string(),
     );
+    assert_refused([
+        fx(".nan", "NaN"),
+        fx(".inf", "inf"),
+        fx("-621.38027", "-621.38027"),
+        fx("0.", "0"),
+        fy,
+    ]);
 }
 
 #[test]
 fn bad_image_sizes_are_named() {
     let ros = text(ROS);
-    for (key, bad) in [
-        ("image_width", "0"),
-        ("image_height", "0"),
-        ("image_width", "16385"),
-        ("image_height", "-480"),
-    ] {
+    // The file with `key`'s line set to `bad`.
+    let side = |key: &str, bad: &str| {
         let t = ros
             .lines()
-            .map(|l| {
-                if l.starts_with(&format!("{key}:")) {
-                    format!("{key}: {bad}\n")
-                } else {
-                    format!("{l}\n")
-                }
+            .map(|l| match l.starts_with(&format!("{key}:")) {
+                true => format!("{key}: {bad}\n"),
+                false => format!("{l}\n"),
             })
             .collect::<String>();
-        assert_eq!(
-            parse_error(&t),
-            format!("{key}: {bad} pixels; an image side must be 1 to 16384")
-        );
-    }
-    let t = ros.replace("image_width: 640", "image_width: 640.5");
-    assert_eq!(
-        parse_error(&t),
-        "image_width: 640.5 is not a whole number of pixels"
+        (
+            t,
+            format!("{key}: {bad} pixels; an image side must be 1 to 16384"),
+        )
+    };
+    let fraction = (
+        ros.replace("image_width: 640", "image_width: 640.5"),
+        "image_width: 640.5 is not a whole number of pixels".to_string(),
     );
+    assert_refused([
+        side("image_width", "0"),
+        side("image_height", "0"),
+        side("image_width", "16385"),
+        side("image_height", "-480"),
+        fraction,
+    ]);
 }
 
 #[test]
 fn bad_matrices_are_named() {
     let ros = text(ROS);
+    // (what to replace, with what, the message)
     let cases = [
         (
-            ros.replacen("  rows: 3\n  cols: 3\n", "  rows: 3\n  cols: 4\n", 1),
+            "  rows: 3\n  cols: 3\n",
+            "  rows: 3\n  cols: 4\n",
             "camera_matrix: 3×4, it must be 3×3",
         ),
         (
-            ros.replacen("  cols: 5\n", "  cols: 4\n", 1),
+            "  cols: 5\n",
+            "  cols: 4\n",
             "distortion_coefficients: data has 5 values, a 1×4 matrix needs 4",
         ),
         (
-            ros.replacen(
-                "  data: [0.108614, -0.223785, 0.001372, -0.000958, 0.000000]",
-                "  data: 0",
-                1,
-            ),
+            "  data: [0.108614, -0.223785, 0.001372, -0.000958, 0.000000]",
+            "  data: 0",
             "distortion_coefficients: data is 0, not a list of numbers",
         ),
         (
-            ros.replacen("0.001372", "abc", 1),
+            "0.001372",
+            "abc",
             "distortion_coefficients: data[2] is \"abc\", not a number",
         ),
         (
-            ros.replacen("-0.000958", ".nan", 1),
+            "-0.000958",
+            ".nan",
             "distortion_coefficients: data[3] is NaN, not a finite number",
         ),
         (
-            ros.replacen("  cols: 4\n", "  cols: x\n", 1),
+            "  cols: 4\n",
+            "  cols: x\n",
             "projection_matrix: cols is \"x\", not a whole number",
         ),
         (
-            ros.replacen("631.64282", ".inf", 1),
+            "631.64282",
+            ".inf",
             "projection_matrix: data[0] is inf, not a finite number",
         ),
         (
-            ros.replacen(
-                "distortion_model: plumb_bob",
-                "distortion_model: [plumb_bob]",
-                1,
-            ),
+            "distortion_model: plumb_bob",
+            "distortion_model: [plumb_bob]",
             "distortion_model: not a name",
         ),
         (
-            ros.replacen(
-                "camera_matrix:\n  rows: 3\n  cols: 3\n  data:",
-                "camera_matrix:",
-                1,
-            ),
+            "camera_matrix:\n  rows: 3\n  cols: 3\n  data:",
+            "camera_matrix:",
             "camera_matrix: a list is not a matrix (a mapping with rows, cols and data)",
         ),
     ];
-    for (t, want) in cases {
-        assert_eq!(calib::parse(&t).unwrap_err().to_string(), want);
-    }
+    assert_refused(cases.map(|(from, to, want)| (ros.replacen(from, to, 1), want)));
     // One row or one column, for distortion.
     let square = ros
         .replacen("  rows: 1\n  cols: 5\n", "  rows: 2\n  cols: 3\n", 1)

@@ -15,6 +15,12 @@ pub struct DepthFrame<'a> {
     pub depth_mm: &'a [u16],
 }
 
+impl<'a> DepthFrame<'a> {
+    pub fn new(meta: FrameMeta, depth_mm: &'a [u16]) -> Self {
+        Self { meta, depth_mm }
+    }
+}
+
 /// What the executor decided for one detections message.
 #[derive(Debug)]
 pub struct Decision {

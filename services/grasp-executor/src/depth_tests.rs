@@ -333,10 +333,7 @@ fn across(x: f32, w_px: f32) -> GraspRect {
 #[test]
 fn without_depth_the_grasp_stands_on_the_configured_table() {
     let zeros = vec![0u16; 640 * 480];
-    let frame = DepthFrame {
-        meta: flat_meta(0),
-        depth_mm: &zeros,
-    };
+    let frame = DepthFrame::new(flat_meta(0), &zeros);
     let cfg = ExecutorConfig::default();
     let mut robot = SimulatedRobot::default();
     let cup = Category::new("cup").unwrap();

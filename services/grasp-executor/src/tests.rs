@@ -65,10 +65,7 @@ fn synthetic_frames_give_valid_commands_against_the_table_normal() {
     let (mut executed, mut hits, mut tried) = (0, 0, 0);
     for seed in 0..6u64 {
         let (scene, meta) = synthetic(seed);
-        let frame = DepthFrame {
-            meta,
-            depth_mm: &scene.depth_mm,
-        };
+        let frame = DepthFrame::new(meta, &scene.depth_mm);
         // The table normal from the plane fit against the world's camera tilt.
         let fit = fit_table(&scene.depth_mm, 640, 480, &meta.intrinsics, &cfg.plane).unwrap();
         let (s, c) = scene.camera.tilt_deg.to_radians().sin_cos();
@@ -334,10 +331,7 @@ impl RobotDriver for ClockedRobot {
 #[test]
 fn the_command_goes_out_stamped_before_the_robot_runs() {
     let (depth, meta) = block_frame();
-    let frame = DepthFrame {
-        meta,
-        depth_mm: &depth,
-    };
+    let frame = DepthFrame::new(meta, &depth);
     let mut robot = ClockedRobot { ran_at_ns: None };
     let mut sent = Vec::new();
     let t = sketchgrasp_service_runtime::now_ns();
@@ -388,10 +382,7 @@ fn the_command_goes_out_stamped_before_the_robot_runs() {
 #[test]
 fn a_colliding_top_grasp_falls_through_to_the_next() {
     let (depth, meta) = block_frame();
-    let frame = DepthFrame {
-        meta,
-        depth_mm: &depth,
-    };
+    let frame = DepthFrame::new(meta, &depth);
     let cfg = ExecutorConfig::default();
     let mut robot = SimulatedRobot::default();
     let cat = Category::new("banana").unwrap();
@@ -430,10 +421,7 @@ fn a_colliding_top_grasp_falls_through_to_the_next() {
 #[test]
 fn a_grasp_on_the_bare_table_falls_through_to_one_on_the_object() {
     let (depth, meta) = block_frame();
-    let frame = DepthFrame {
-        meta,
-        depth_mm: &depth,
-    };
+    let frame = DepthFrame::new(meta, &depth);
     let cat = Category::new("banana").unwrap();
     // 150 px right of the block: only table under it.
     let table_only = GraspRect {
@@ -486,19 +474,10 @@ fn the_optical_axis_is_the_fallback_when_the_fit_fails() {
             *v = 0;
         }
     }
-    let frame = DepthFrame {
-        meta,
-        depth_mm: &depth,
-    };
+    let frame = DepthFrame::new(meta, &depth);
     let cfg = ExecutorConfig::default();
     let cat = Category::new("banana").unwrap();
-    let d = decide(
-        &detections(&[across(54.0)]),
-        Some(&frame),
-        &cat,
-        &cfg,
-        &mut SimulatedRobot::default(),
-    );
+    let d = decide_one(&[across(54.0)], &frame, &cat, &cfg);
     assert!(
         matches!(d.table, Some(Err(PlaneFitError::TooFewPoints { .. }))),
         "{:?}",
@@ -511,13 +490,7 @@ fn the_optical_axis_is_the_fallback_when_the_fit_fails() {
         table_normal: false,
         ..ExecutorConfig::default()
     };
-    let d = decide(
-        &detections(&[across(54.0)]),
-        Some(&frame),
-        &cat,
-        &optical,
-        &mut SimulatedRobot::default(),
-    );
+    let d = decide_one(&[across(54.0)], &frame, &cat, &optical);
     assert!(d.table.is_none());
     assert_eq!(d.approach, Some(ApproachSource::OpticalAxis));
 }
@@ -557,10 +530,7 @@ fn bad_input_is_a_rejection_not_a_panic() {
         },
     ];
     for m in metas {
-        let frame = DepthFrame {
-            meta: m,
-            depth_mm: &depth,
-        };
+        let frame = DepthFrame::new(m, &depth);
         for det in [huge, detections(&[nan]), GraspDetections::default()] {
             let d = decide(&det, Some(&frame), &cat, &cfg, &mut robot);
             assert_ne!(d.outcome.status, outcome_status::HIT);
