@@ -28,6 +28,34 @@ pub fn model_args() -> Vec<String> {
 pub const WIDTH: u32 = 160;
 pub const HEIGHT: u32 = 128;
 
+/// The network a pipeline graph runs: its model flags and the camera's frame size.
+pub struct Net {
+    pub model: Vec<String>,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Net {
+    /// The tiny fixture with random weights at [`WIDTH`]×[`HEIGHT`]: what the tests run.
+    pub fn tiny() -> Self {
+        Net {
+            model: model_args(),
+            width: WIDTH,
+            height: HEIGHT,
+        }
+    }
+
+    /// The shipped model at the size it was trained for (320×240), as the demo runs it.
+    pub fn shipped() -> Self {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default");
+        Net {
+            model: vec!["--model".into(), dir.into()],
+            width: 320,
+            height: 240,
+        }
+    }
+}
+
 pub mod recv;
 
 /// Forwards every line of `r` (echoed to stderr, so a failing test shows it) into `tx`.
@@ -186,19 +214,28 @@ pub fn pipeline_graph(
     sketch_source_args: &[String],
     clean_stale_shm: bool,
 ) -> String {
-    pipeline_graph_with(node, prefix, sketch_source_args, clean_stale_shm, false)
+    let net = Net::tiny();
+    pipeline_graph_with(
+        &net,
+        node,
+        prefix,
+        sketch_source_args,
+        clean_stale_shm,
+        false,
+    )
 }
 
 /// [`pipeline_graph`], with the sketch source restarted on failure too when `source_restarts`
-/// (the fault tests kill every node).
+/// (the fault tests kill every node), for the network `net`.
 pub fn pipeline_graph_with(
+    net: &Net,
     node: &str,
     prefix: &str,
     sketch_source_args: &[String],
     clean_stale_shm: bool,
     source_restarts: bool,
 ) -> String {
-    let (w, h) = (WIDTH.to_string(), HEIGHT.to_string());
+    let (w, h) = (net.width.to_string(), net.height.to_string());
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let stages: [(&str, Vec<String>, &str, &str); 6] = [
         (
@@ -209,19 +246,23 @@ pub fn pipeline_graph_with(
         ),
         (
             "sketch-encoder",
-            model_args(),
+            net.model.clone(),
             "\"sketch/query\"",
             "\"sketch/features\"",
         ),
         (
             "image-encoder",
-            [model_args(), s(&["--max-width", &w, "--max-height", &h])].concat(),
+            [
+                net.model.clone(),
+                s(&["--max-width", &w, "--max-height", &h]),
+            ]
+            .concat(),
             "\"camera/frame\"",
             "\"image/features\"",
         ),
         (
             "grasp-detector",
-            model_args(),
+            net.model.clone(),
             "\"image/features\", \"sketch/features\"",
             "\"grasp/detections\"",
         ),
@@ -267,6 +308,7 @@ pub fn pipeline_graph_with(
 
 /// Writes [`pipeline_graph_with`] as `DIR/graph.toml` and runs the launcher on it.
 pub fn launch_pipeline(
+    net: &Net,
     node: &str,
     dir: &Path,
     prefix: &str,
@@ -276,7 +318,7 @@ pub fn launch_pipeline(
 ) -> Launched {
     let source: Vec<String> = sketch_source_args.iter().map(|a| a.to_string()).collect();
     let file = dir.join("graph.toml");
-    let graph = pipeline_graph_with(node, prefix, &source, clean_stale_shm, source_restarts);
+    let graph = pipeline_graph_with(net, node, prefix, &source, clean_stale_shm, source_restarts);
     std::fs::write(&file, graph).expect("write the graph file");
     Launched::start(node, &file)
 }

@@ -5,11 +5,13 @@
 //! and after shutdown nothing of the run is left in /dev/shm: the test removes nothing itself.
 //!
 //! Prints a table of the recovery times (`cargo test -p sketchgrasp-e2e --test faults --
-//! --nocapture`).
+//! --nocapture`). The same faults with the shipped model at 320×240, as the demo runs it (slow in
+//! a debug build, so ignored): `cargo test --release -p sketchgrasp-e2e --test faults --
+//! --ignored --nocapture`.
 
 use std::time::{Duration, Instant};
 
-use sketchgrasp_e2e::{launch_pipeline, Launched, Scratch, Services};
+use sketchgrasp_e2e::{launch_pipeline, Launched, Net, Scratch, Services};
 use sketchgrasp_ipc_types::{names, GraspOutcome};
 use sketchgrasp_service_runtime::{run_leftovers, Flow, Input, Runtime, Wake};
 
@@ -138,7 +140,18 @@ fn lost_frames(w: &Watch<'_>, t: Instant) -> u64 {
 
 #[test]
 fn every_stage_killed_or_stopped_recovers_at_once_and_nothing_is_left_behind() {
-    let prefix = format!("sge2e_faults_{}_", std::process::id());
+    faults_recover(&Net::tiny(), "tiny");
+}
+
+#[test]
+#[ignore = "the shipped model: run in a release build"]
+fn with_the_shipped_model_every_stage_recovers_at_once_and_nothing_is_left_behind() {
+    faults_recover(&Net::shipped(), "shipped");
+}
+
+/// Runs every fault against the pipeline of `net`, prints the recovery table and asserts it.
+fn faults_recover(net: &Net, tag: &str) {
+    let prefix = format!("sge2e_faults_{tag}_{}_", std::process::id());
     let dir = Scratch::new("sketchgrasp-e2e-faults-");
 
     // A crashed run's shared memory under this prefix, present at start.
@@ -150,7 +163,7 @@ fn every_stage_killed_or_stopped_recovers_at_once_and_nothing_is_left_behind() {
 
     // The default 5 s frame timeout: recovery must not depend on it.
     let source = ["--sketch", "builtin:banana", "--lockstep"];
-    let launched = launch_pipeline(NODE, &dir.0, &prefix, &source, true, true);
+    let launched = launch_pipeline(net, NODE, &dir.0, &prefix, &source, true, true);
     // After the launcher's start, so that it meets the crashed run's leftovers first.
     let rt = Runtime::new(&prefix, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
@@ -217,7 +230,10 @@ fn every_stage_killed_or_stopped_recovers_at_once_and_nothing_is_left_behind() {
         lost: lost_frames(&w, t_stop),
     });
 
-    println!("normal frame interval {normal:?}");
+    println!(
+        "{tag} model, {}x{}: normal frame interval {normal:?}",
+        net.width, net.height
+    );
     println!("| fault | stage back after | first normal-rate outcome after that | frames lost |");
     println!("|---|---|---|---|");
     for r in &table {

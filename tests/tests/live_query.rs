@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use sketchgrasp_e2e::{launch_pipeline, wait_outcomes, Scratch};
+use sketchgrasp_e2e::{launch_pipeline, wait_outcomes, Net, Scratch};
 use sketchgrasp_ipc_types::{names, GraspOutcome};
 use sketchgrasp_service_runtime::{remove_run_leftovers, run_leftovers, Runtime};
 
@@ -44,7 +44,7 @@ fn overwriting_the_watched_sketch_switches_the_query_while_running() {
         "--frame-timeout-ms",
         "2000",
     ];
-    let mut launched = launch_pipeline(NODE, &dir.0, &prefix, &source, true, false);
+    let mut launched = launch_pipeline(&Net::tiny(), NODE, &dir.0, &prefix, &source, true, false);
     // The next two outcomes are for query 1, the banana.
     let next_two_are_banana = |what: &str| {
         let mut got = Vec::new();

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use sketchgrasp_e2e::{launch_pipeline, wait_outcomes, Launched, Scratch};
+use sketchgrasp_e2e::{launch_pipeline, wait_outcomes, Launched, Net, Scratch};
 use sketchgrasp_ipc_types::{names, GraspOutcome};
 use sketchgrasp_service_runtime::{remove_run_leftovers, run_leftovers, Runtime};
 
@@ -39,7 +39,15 @@ fn kill_and_restart(tag: &str, launcher_cleans: bool) {
         "--frame-timeout-ms",
         "500",
     ];
-    let mut launched = launch_pipeline(NODE, &dir.0, &prefix, &source, launcher_cleans, false);
+    let mut launched = launch_pipeline(
+        &Net::tiny(),
+        NODE,
+        &dir.0,
+        &prefix,
+        &source,
+        launcher_cleans,
+        false,
+    );
 
     let line = launched.wait_line(WATCHDOG, |l| {
         l.starts_with("[launch] image-encoder: started, pid")
