@@ -21,7 +21,9 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::Parser;
-use sketchgrasp_ipc_types::{frame_source, names, outcome_status, GraspOutcome, Header, Stage};
+use sketchgrasp_ipc_types::{
+    depth_source, frame_source, names, outcome_status, GraspOutcome, Header, Stage,
+};
 use sketchgrasp_profile::latency;
 use sketchgrasp_recorder::replayer::{ReplayOptions, Replayer};
 use sketchgrasp_recording::reader::{Health, Recording};
@@ -318,6 +320,8 @@ pub struct FrameResult {
     pub grasp: Option<sketchgrasp_ipc_types::GraspRect>,
     pub hit: bool,
     pub status: u32,
+    /// Where the executor took the grasp's depth from ([`depth_source`]).
+    pub depth_source: u32,
     pub header: Header,
 }
 
@@ -574,6 +578,7 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
                                 grasp: (o.has_grasp == 1).then_some(o.grasp),
                                 hit: o.status == outcome_status::HIT,
                                 status: o.status,
+                                depth_source: o.depth_source,
                                 header: h,
                             });
                         }
@@ -663,11 +668,12 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             None => "none".into(),
         };
         println!(
-            "frame {:>3}  query {:<12} grasp {:<48} {}",
+            "frame {:>3}  query {:<12} grasp {:<48} {:<10} depth {}",
             r.seq,
             r.category,
             grasp,
-            outcome_status::name(r.status)
+            outcome_status::name(r.status),
+            depth_source::name(r.depth_source)
         );
     }
     let table = latency_table(&results);

@@ -15,7 +15,8 @@
 
 use crate::config::{BatchNormStats, BlockKind, TrunkConfig};
 use crate::ops::{
-    max_pool2d, max_pool2d_reference, BatchNorm, Conv2d, Conv2dParams, Epilogue, Pool2dParams,
+    max_pool2d, max_pool2d_reference, BatchNorm, Conv2d, Conv2dParams, ConvAlgo, Epilogue,
+    Pool2dParams,
 };
 use crate::tensor::{Nhwc, ShapeError, Tensor, TensorView, TensorViewMut};
 use crate::weights::{NamedTensor, Weights, WeightsError};
@@ -287,6 +288,18 @@ impl Trunk {
         let t = Self::new(config, &mut w, "").expect("random weights match the layout");
         w.finish().expect("random weights hold only trunk tensors");
         t
+    }
+
+    /// The same trunk with every convolution that runs by Winograd computed by `algo` instead
+    /// (benchmarks time both in one run).
+    pub fn with_conv3x3(mut self, algo: ConvAlgo) -> Result<Self, ShapeError> {
+        let convs = self.blocks.iter_mut().flat_map(|b| b.convs.iter_mut());
+        for nc in std::iter::once(&mut self.stem).chain(convs) {
+            if nc.conv.algo() == ConvAlgo::Winograd {
+                nc.conv = nc.conv.clone().with_algo(algo)?;
+            }
+        }
+        Ok(self)
     }
 
     pub fn config(&self) -> &TrunkConfig {

@@ -7,20 +7,40 @@ use proptest::prelude::*;
 use sketchgrasp_model::ops::{
     conv2d_reference, global_max_pool, global_max_pool_reference, global_mean_pool,
     global_mean_pool_reference, max_pool2d, max_pool2d_reference, par_threads, BatchNorm, Conv2d,
-    Conv2dParams, Epilogue, Linear, Pool2dParams,
+    Conv2dParams, ConvAlgo, Epilogue, Linear, Pool2dParams,
 };
 use sketchgrasp_model::{Nhwc, Tensor};
 
-/// Runs conv fast (1 and 2 threads, with and without residual/ReLU) against `conv2d_reference`.
+/// Runs conv fast (1 and 2 threads, with and without residual/ReLU) against `conv2d_reference`,
+/// by every algorithm that applies.
 fn check_conv(p: Conv2dParams, n: usize, h: usize, w: usize, seed: u64) {
     let mut r = rng(seed);
     let input = random_tensor(&mut r, Nhwc::new(n, h, w, p.in_channels));
     let weight = uniform(&mut r, p.weight_len());
     let bias = uniform(&mut r, p.out_channels);
-    let conv = Conv2d::new(p, &weight, Some(&bias), None).unwrap();
+    let chosen = Conv2d::new(p, &weight, Some(&bias), None).unwrap();
+    for algo in [ConvAlgo::Gemm1x1, ConvAlgo::Im2col, ConvAlgo::Winograd] {
+        if let Ok(conv) = chosen.clone().with_algo(algo) {
+            check_conv_by(&conv, &input, &weight, &bias, seed);
+        }
+    }
+}
+
+fn check_conv_by(conv: &Conv2d, input: &Tensor, weight: &[f32], bias: &[f32], seed: u64) {
+    let mut r = rng(seed ^ 0x5eed);
+    let p = *conv.params();
+    let Nhwc { n, h, w, .. } = input.shape();
+    let algo = conv.algo();
+    // Winograd's transforms cost accuracy: F(4×4, 3×3) rounds through values up to 100× the
+    // inputs.
+    let tol = if algo == ConvAlgo::Winograd {
+        2e-5
+    } else {
+        1e-5
+    };
     let os = conv.output_shape(input.shape()).unwrap();
     let mut want = Tensor::zeros(os);
-    conv2d_reference(input.view(), &weight, Some(&bias), &p, want.view_mut()).unwrap();
+    conv2d_reference(input.view(), weight, Some(bias), &p, want.view_mut()).unwrap();
     let residual = random_tensor(&mut r, os);
     for threads in [1, 2] {
         let mut got = Tensor::zeros(os);
@@ -33,8 +53,8 @@ fn check_conv(p: Conv2dParams, n: usize, h: usize, w: usize, seed: u64) {
         .unwrap();
         let e = max_rel_err(got.data(), want.data());
         assert!(
-            e < 1e-5,
-            "{p:?} on {n}×{h}×{w}, {threads} threads: rel err {e}"
+            e < tol,
+            "{algo:?} {p:?} on {n}×{h}×{w}, {threads} threads: rel err {e}"
         );
 
         conv.forward(
@@ -51,7 +71,7 @@ fn check_conv(p: Conv2dParams, n: usize, h: usize, w: usize, seed: u64) {
             .map(|(a, b)| (a + b).max(0.0))
             .collect();
         let e = max_rel_err(got.data(), &fused);
-        assert!(e < 1e-5, "{p:?} residual+relu: rel err {e}");
+        assert!(e < tol, "{algo:?} {p:?} residual+relu: rel err {e}");
     }
 }
 
@@ -133,6 +153,39 @@ fn conv_regression_cases() {
         33,
     ); // dilated
     check_conv(Conv2dParams::new(2, 3, 3).padding(3), 1, 1, 1, 34); // padding > kernel/2
+}
+
+#[test]
+fn winograd_is_chosen_for_the_trunks_3x3_convolutions_and_matches_the_reference() {
+    let p = Conv2dParams::new(64, 64, 3).padding(1);
+    assert_eq!(ConvAlgo::choose(&p), ConvAlgo::Winograd);
+    assert_eq!(ConvAlgo::choose(&p.stride(2)), ConvAlgo::Im2col);
+    assert_eq!(
+        ConvAlgo::choose(&Conv2dParams::new(8, 64, 3).padding(1)),
+        ConvAlgo::Im2col
+    );
+    assert_eq!(
+        ConvAlgo::choose(&Conv2dParams::new(64, 64, 1)),
+        ConvAlgo::Gemm1x1
+    );
+    // Layer1's shape (tiles cut by both edges), layer3's dilated one, the RPN's, two images.
+    check_conv(p, 1, 19, 23, 40);
+    check_conv(
+        Conv2dParams::new(32, 48, 3).padding(2).dilation(2),
+        1,
+        17,
+        22,
+        41,
+    );
+    check_conv(Conv2dParams::new(24, 40, 3).padding(1), 2, 9, 13, 42);
+    check_conv(Conv2dParams::new(16, 16, 3), 1, 11, 10, 43); // no padding
+    check_conv(
+        Conv2dParams::new(16, 16, 3).padding(1).dilation(3),
+        1,
+        5,
+        26,
+        44,
+    ); // dilation > tile
 }
 
 #[test]

@@ -244,3 +244,22 @@ fn image_statistics_make_each_image_its_own_reference() {
     let half = y.data().len();
     assert!(max_rel_err(&yb.data()[..half], y.data()) < 1e-4);
 }
+
+/// Winograd's rounding through the whole trunk, at the paper's camera size: the 3×3
+/// convolutions by Winograd against the same trunk by im2col (itself tested against the naive
+/// reference above).
+#[test]
+fn the_trunk_by_winograd_is_within_1e_4_of_im2col_at_1280x720() {
+    use sketchgrasp_model::ops::ConvAlgo;
+    let config = TrunkConfig::resnet50();
+    let fast = Trunk::random(&config, 5);
+    let plain = Trunk::random(&config, 5)
+        .with_conv3x3(ConvAlgo::Im2col)
+        .unwrap();
+    let mut r = rng(6);
+    let x = random_tensor(&mut r, Nhwc::new(1, 720, 1280, 3));
+    let a = fast.forward(x.view(), par_threads(0)).unwrap();
+    let b = plain.forward(x.view(), par_threads(0)).unwrap();
+    let e = max_rel_err(a.data(), b.data());
+    assert!(e <= 1e-4, "max rel err {e}");
+}

@@ -11,7 +11,7 @@
 
 use anyhow::{bail, Context, Result};
 use sketchgrasp_model::config::TrunkConfig;
-use sketchgrasp_model::ops::par_threads;
+use sketchgrasp_model::ops::{par_threads, ConvAlgo};
 use sketchgrasp_model::{normalize_imagenet_rgb8, save_named, Nhwc, Tensor, Trunk, Weights};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -74,9 +74,15 @@ pub fn run(args: Args) -> Result<()> {
         }
         None => Trunk::random_weights(&config, args.seed),
     };
-    let mut w = Weights::from_tensors("trunk weights", tensors.clone())?;
-    let trunk = Trunk::new(&config, &mut w, "")?;
-    w.finish()?;
+    let build = || -> Result<Trunk> {
+        let mut w = Weights::from_tensors("trunk weights", tensors.clone())?;
+        let trunk = Trunk::new(&config, &mut w, "")?;
+        w.finish()?;
+        Ok(trunk)
+    };
+    let trunk = build()?;
+    // The same weights with the 3×3 convolutions by im2col + GEMM: what Winograd gains.
+    let im2col = build()?.with_conv3x3(ConvAlgo::Im2col)?;
 
     let shape = Nhwc::new(1, args.height, args.width, 3);
     let out_shape = trunk.output_shape(shape)?;
@@ -92,9 +98,12 @@ pub fn run(args: Args) -> Result<()> {
         _ => None,
     };
     let mut out = Tensor::zeros(out_shape);
+    let mut out_im2col = Tensor::zeros(out_shape);
     for _ in 0..args.warmup {
         trunk.forward_into(input.view(), out.view_mut(), par)?;
+        im2col.forward_into(input.view(), out_im2col.view_mut(), par)?;
     }
+    let mut ours_im2col = Vec::new();
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
     let (mut ours_cpu, mut theirs_cpu) = (Vec::new(), Vec::new());
     for i in 0..args.runs {
@@ -102,21 +111,26 @@ pub fn run(args: Args) -> Result<()> {
         trunk.forward_into(input.view(), out.view_mut(), par)?;
         ours.push(t0.elapsed().as_secs_f64() * 1e3);
         ours_cpu.push(cpu_time_ms() - c0);
+        let t0 = Instant::now();
+        im2col.forward_into(input.view(), out_im2col.view_mut(), par)?;
+        ours_im2col.push(t0.elapsed().as_secs_f64() * 1e3);
         if let Some(p) = ort.as_mut() {
             let (wall, cpu) = p.run_once()?;
             theirs.push(wall);
             theirs_cpu.push(cpu);
         }
         eprintln!(
-            "run {}: ours {:.1} ms{}",
+            "run {}: ours {:.1} ms (3×3 by im2col {:.1} ms){}",
             i + 1,
             ours[i],
+            ours_im2col[i],
             theirs
                 .get(i)
                 .map_or(String::new(), |t| format!(", ort {t:.1} ms"))
         );
     }
     let ours_ms = median(&ours);
+    let im2col_ms = median(&ours_im2col);
     let mut report = serde_json::json!({
         "model": "resnet50 conv1..layer3",
         "height": args.height,
@@ -129,17 +143,15 @@ pub fn run(args: Args) -> Result<()> {
         "ours_ms_all": ours,
         "ours_gflops": 2.0 * gmacs / (ours_ms / 1e3),
         "ours_cpu_ms": median(&ours_cpu),
+        "ours_im2col_ms": im2col_ms,
+        "winograd_speedup": im2col_ms / ours_ms,
+        "winograd_vs_im2col_max_rel_err": max_rel_err(out.data(), out_im2col.data()),
     });
     if let Some(p) = ort {
         let ort_out = p.finish(out_shape)?;
         let ort_ms = median(&theirs);
         let scale = ort_out.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let diff = out
-            .data()
-            .iter()
-            .zip(&ort_out)
-            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
-        let max_rel_err = diff / scale.max(f32::MIN_POSITIVE);
+        let err = max_rel_err(out.data(), &ort_out);
         let o = report.as_object_mut().expect("object");
         o.insert("ort_ms".into(), ort_ms.into());
         o.insert("ort_ms_all".into(), theirs.into());
@@ -148,7 +160,7 @@ pub fn run(args: Args) -> Result<()> {
         let (a, b) = (median(&ours_cpu), median(&theirs_cpu));
         o.insert("ort_cpu_ms".into(), b.into());
         o.insert("cpu_ratio".into(), (a / b).into());
-        o.insert("max_rel_err".into(), (max_rel_err as f64).into());
+        o.insert("max_rel_err".into(), err.into());
         o.insert("max_abs_ort".into(), (scale as f64).into());
     }
     let text = serde_json::to_string_pretty(&report)?;
@@ -157,6 +169,16 @@ pub fn run(args: Args) -> Result<()> {
         std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// `max |a − b| / max |b|`.
+fn max_rel_err(a: &[f32], b: &[f32]) -> f64 {
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let diff = a
+        .iter()
+        .zip(b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    (diff / scale.max(f32::MIN_POSITIVE)) as f64
 }
 
 /// CPU time of all this process's threads, in ms (Linux schedstat, ns resolution); 0 elsewhere.

@@ -11,6 +11,7 @@
 //! followed by the epilogue while the block is still in cache. Blocks run in parallel. Folding BN:
 //! `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`.
 
+use super::winograd::{self, WinogradWeights};
 use super::{for_each_block, SyncPtr};
 use crate::tensor::{Nhwc, ShapeError, TensorView, TensorViewMut};
 use faer::prelude::ReborrowMut;
@@ -323,6 +324,28 @@ pub enum ConvAlgo {
     Gemm1x1,
     /// Anything else: im2col patch per row block, then one GEMM.
     Im2col,
+    /// 3×3, stride 1 (any dilation and padding), enough channels and pixels: Winograd
+    /// F(4×4, 3×3), see [`super::winograd`].
+    Winograd,
+}
+
+impl ConvAlgo {
+    /// The algorithm for these parameters, by rule: Winograd needs a 3×3 stride-1 kernel and
+    /// pays for its transforms from 16 channels in and out.
+    pub fn choose(p: &Conv2dParams) -> Self {
+        if p.kernel == [1, 1] && p.stride == [1, 1] && p.padding == [0, 0] {
+            return ConvAlgo::Gemm1x1;
+        }
+        if Self::winograd_fits(p) && p.in_channels >= 16 && p.out_channels >= 16 {
+            ConvAlgo::Winograd
+        } else {
+            ConvAlgo::Im2col
+        }
+    }
+
+    fn winograd_fits(p: &Conv2dParams) -> bool {
+        p.kernel == [3, 3] && p.stride == [1, 1] && p.dilation[0] == p.dilation[1]
+    }
 }
 
 /// A convolution with BN (if any) folded into its weights and bias.
@@ -333,6 +356,8 @@ pub struct Conv2d {
     weight_kxo: Vec<f32>,
     bias: Vec<f32>,
     algo: ConvAlgo,
+    /// The transformed weights, when the algorithm is Winograd.
+    winograd: Option<WinogradWeights>,
 }
 
 thread_local! {
@@ -381,18 +406,37 @@ impl Conv2d {
                 }
             }
         }
-        let algo = if params.kernel == [1, 1] && params.stride == [1, 1] && params.padding == [0, 0]
-        {
-            ConvAlgo::Gemm1x1
-        } else {
-            ConvAlgo::Im2col
-        };
-        Ok(Self {
+        let conv = Self {
             params,
             weight_kxo,
             bias: b,
-            algo,
-        })
+            algo: ConvAlgo::Im2col,
+            winograd: None,
+        };
+        conv.with_algo(ConvAlgo::choose(&params))
+    }
+
+    /// The same convolution computed by `algo` (tests and benchmarks compare them); refused
+    /// where the algorithm does not apply.
+    pub fn with_algo(mut self, algo: ConvAlgo) -> Result<Self, ShapeError> {
+        let p = &self.params;
+        let fits = match algo {
+            ConvAlgo::Gemm1x1 => p.kernel == [1, 1] && p.stride == [1, 1] && p.padding == [0, 0],
+            ConvAlgo::Im2col => true,
+            ConvAlgo::Winograd => ConvAlgo::winograd_fits(p),
+        };
+        if !fits {
+            return Err(ShapeError::mismatch(
+                "conv2d",
+                "algorithm",
+                format!("one that fits kernel {:?} stride {:?}", p.kernel, p.stride),
+                format!("{algo:?}"),
+            ));
+        }
+        self.winograd = (algo == ConvAlgo::Winograd)
+            .then(|| WinogradWeights::from_kxo(&self.weight_kxo, p.in_channels, p.out_channels));
+        self.algo = algo;
+        Ok(self)
     }
 
     pub fn params(&self) -> &Conv2dParams {
@@ -450,6 +494,21 @@ impl Conv2d {
     ) -> Result<(), ShapeError> {
         let (is, os) = (input.shape(), output.shape());
         self.check_io(is, os, &epilogue)?;
+        if let Some(w) = &self.winograd {
+            winograd::forward(
+                w,
+                &self.bias,
+                self.params.dilation[0],
+                self.params.padding,
+                input,
+                output.data_mut(),
+                os,
+                epilogue.residual.map(|r| r.data()),
+                epilogue.relu,
+                par,
+            );
+            return Ok(());
+        }
         let rows = os.rows();
         let (k_n, o_n) = (self.weight_kxo.len() / os.c, os.c);
         let block = block_rows(rows, k_n, par.degree());
@@ -479,6 +538,7 @@ impl Conv2d {
                         Par::Seq,
                     );
                 }
+                ConvAlgo::Winograd => unreachable!("computed above"),
                 ConvAlgo::Im2col => SCRATCH.with(|s| {
                     let mut s = s.borrow_mut();
                     if s.len() < len * k_n {

@@ -8,8 +8,9 @@
 pub mod conv;
 pub mod linear;
 pub mod pool;
+pub mod winograd;
 
-pub use conv::{conv2d_reference, BatchNorm, Conv2d, Conv2dParams, Epilogue};
+pub use conv::{conv2d_reference, BatchNorm, Conv2d, Conv2dParams, ConvAlgo, Epilogue};
 pub use linear::Linear;
 pub use pool::{
     global_max_pool, global_max_pool_reference, global_mean_pool, global_mean_pool_reference,

@@ -54,8 +54,10 @@ impl Pixels {
 }
 
 /// One frame as it left the appsink: tightly packed rows (RGB8, or little-endian u16 depth).
+#[derive(Clone)]
 pub struct GstFrame {
-    pub data: Vec<u8>,
+    /// Shared, so that the camera hands the newest frame on without copying it.
+    pub data: std::sync::Arc<Vec<u8>>,
     /// CLOCK_MONOTONIC and wall-clock time of its arrival at the appsink.
     pub arrived_ns: u64,
     pub arrived_unix_ns: u64,
@@ -332,7 +334,7 @@ fn build(
                         count.fetch_add(1, Ordering::Relaxed);
                         if let Ok(mut s) = slot.lock() {
                             *s = Some(GstFrame {
-                                data,
+                                data: std::sync::Arc::new(data),
                                 arrived_ns,
                                 arrived_unix_ns,
                             });

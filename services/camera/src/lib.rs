@@ -10,6 +10,7 @@
 //! category, so the simulated robot always has something to find.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
@@ -91,8 +92,9 @@ impl SourceArgs {
         argv
     }
 
-    /// The option a source needs, checked before a graph is started for it.
-    pub fn validate(&self) -> anyhow::Result<()> {
+    /// The options a source needs, checked before a graph is started for it; the calibration
+    /// file, when given, read.
+    pub fn validate(&self) -> anyhow::Result<Option<calib::Calibration>> {
         match self.source {
             Source::Folder if self.folder.is_none() => bail!("--source folder needs --folder DIR"),
             Source::Gst if self.pipeline.is_none() => {
@@ -106,10 +108,10 @@ impl SourceArgs {
             }
             _ => {}
         }
-        if let Some(c) = &self.calib {
-            calib::load(c)?;
-        }
-        Ok(())
+        Ok(match &self.calib {
+            Some(c) => Some(calib::load(c)?),
+            None => None,
+        })
     }
 }
 
@@ -161,23 +163,49 @@ enum FrameSource {
 #[cfg(feature = "gstreamer")]
 struct GstState {
     source: gst::GstSource,
-    newest: Option<std::rc::Rc<gst::GstFrame>>,
+    newest: Option<gst::GstFrame>,
     depth: Option<gst::GstSource>,
-    newest_depth: Option<std::rc::Rc<gst::GstFrame>>,
+    newest_depth: Option<gst::GstFrame>,
 }
 
-/// One captured frame before it goes into shared memory.
+/// A captured frame's depth.
+enum Depth {
+    /// None measured: the frame's depth is zero and `has_depth` is 0.
+    Missing,
+    Mm(Vec<u16>),
+    /// A GStreamer depth stream's newest image: 16-bit little-endian millimetres.
+    #[cfg(feature = "gstreamer")]
+    MmLe(Arc<Vec<u8>>),
+}
+
+impl Depth {
+    fn write_into(&self, out: &mut [u16]) {
+        match self {
+            Depth::Missing => out.fill(0),
+            Depth::Mm(d) => out.copy_from_slice(d),
+            #[cfg(feature = "gstreamer")]
+            Depth::MmLe(bytes) => {
+                for (o, b) in out.iter_mut().zip(bytes.chunks_exact(2)) {
+                    *o = u16::from_le_bytes([b[0], b[1]]);
+                }
+            }
+        }
+    }
+}
+
+/// One captured frame before it goes into shared memory, where it is copied once.
 struct Captured {
-    rgb: Vec<u8>,
-    depth_mm: Vec<u16>,
+    /// Shared with a GStreamer source's newest frame (a lock-step query may take it again).
+    rgb: Arc<Vec<u8>>,
+    depth: Depth,
     meta: FrameMeta,
     /// When a real camera's frame arrived (monotonic, wall clock): its capture time.
     arrived: Option<(u64, u64)>,
 }
 
 impl FrameSource {
+    /// The source of `args` (checked by [`SourceArgs::validate`] first).
     fn new(args: &Args) -> anyhow::Result<Self> {
-        args.source.validate()?;
         match args.source.source {
             Source::Synthetic => {
                 let config = SceneConfig::with_size(args.width, args.height);
@@ -234,17 +262,17 @@ impl FrameSource {
     }
 
     /// The intrinsics of a real camera's frames: the calibration's, else RealSense-like ones.
-    fn real_intrinsics(args: &Args) -> anyhow::Result<Intrinsics> {
-        Ok(match &args.source.calib {
-            Some(path) => calib::load(path)?.intrinsics_at(args.width, args.height),
+    fn real_intrinsics(args: &Args, calib: Option<&calib::Calibration>) -> Intrinsics {
+        match calib {
+            Some(c) => c.intrinsics_at(args.width, args.height),
             None => Intrinsics::from_array(
                 sketchgrasp_world::Intrinsics::realsense_like(args.width, args.height).pinhole(),
             ),
-        })
+        }
     }
 
     /// A real camera's frame: RGB, no depth.
-    fn real_frame(args: &Args, rgb: Vec<u8>, source: u32, intrinsics: Intrinsics) -> Captured {
+    fn real_frame(args: &Args, rgb: Arc<Vec<u8>>, source: u32, intrinsics: Intrinsics) -> Captured {
         Captured {
             meta: FrameMeta {
                 width: args.width,
@@ -254,7 +282,7 @@ impl FrameSource {
                 has_depth: 0,
                 ..FrameMeta::default()
             },
-            depth_mm: vec![0; (args.width * args.height) as usize],
+            depth: Depth::Missing,
             rgb,
             arrived: None,
         }
@@ -301,8 +329,8 @@ impl FrameSource {
                         scene.seed,
                         (config.width, config.height),
                     ),
-                    rgb: scene.rgb,
-                    depth_mm: scene.depth_mm,
+                    rgb: Arc::new(scene.rgb),
+                    depth: Depth::Mm(scene.depth_mm),
                     arrived: None,
                 }))
             }
@@ -323,7 +351,7 @@ impl FrameSource {
                 }
                 Ok(Some(Self::real_frame(
                     args,
-                    img.into_raw(),
+                    Arc::new(img.into_raw()),
                     frame_source::IMAGE_FOLDER,
                     *intrinsics,
                 )))
@@ -332,23 +360,19 @@ impl FrameSource {
             Self::Gst(state) => {
                 let state = &mut *state.borrow_mut();
                 if let Some(f) = state.source.poll() {
-                    state.newest = Some(std::rc::Rc::new(f));
+                    state.newest = Some(f);
                 }
                 if let Some(f) = state.depth.as_mut().and_then(gst::GstSource::poll) {
-                    state.newest_depth = Some(std::rc::Rc::new(f));
+                    state.newest_depth = Some(f);
                 }
-                let Some(f) = state.newest.clone() else {
+                let Some(f) = &state.newest else {
                     return Ok(None);
                 };
-                let mut c =
-                    Self::real_frame(args, f.data.clone(), frame_source::GSTREAMER, *intrinsics);
+                let rgb = Arc::clone(&f.data);
+                let mut c = Self::real_frame(args, rgb, frame_source::GSTREAMER, *intrinsics);
                 c.arrived = Some((f.arrived_ns, f.arrived_unix_ns));
                 if let Some(d) = &state.newest_depth {
-                    c.depth_mm = d
-                        .data
-                        .chunks_exact(2)
-                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                        .collect();
+                    c.depth = Depth::MmLe(Arc::clone(&d.data));
                     c.meta.has_depth = 1;
                 }
                 Ok(Some(c))
@@ -380,6 +404,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.height
         );
     }
+    let calib = args.source.validate()?;
     let source = FrameSource::new(&args)?;
     let rt = Runtime::new(&args.common.prefix, args.common.node_name(NAME))?;
     let len = frame_len(args.width as usize, args.height as usize);
@@ -393,7 +418,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.source.source
     );
 
-    let intrinsics = FrameSource::real_intrinsics(&args)?;
+    let intrinsics = FrameSource::real_intrinsics(&args, calib.as_ref());
     let mut query = CurrentQuery::default();
     let mut seq = 0u64;
     // The last real frame published, by its arrival: a free-running GStreamer camera publishes
@@ -418,7 +443,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 args.height as usize,
             )?;
             rgb.copy_from_slice(&frame.rgb);
-            depth.copy_from_slice(&frame.depth_mm);
+            frame.depth.write_into(depth);
             // A real camera's frame was captured when it arrived; a rendered one when asked for.
             let (received_ns, capture_unix_ns) =
                 frame.arrived.unwrap_or((trigger_ns, unix_now_ns()));

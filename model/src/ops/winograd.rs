@@ -1,0 +1,374 @@
+//! Winograd F(4×4, 3×3) for stride-1 3×3 convolutions (Lavin & Gray 2016): each 4×4 output tile
+//! comes from a 6×6 input tile in 36 products per channel pair instead of 144, i.e. 36
+//! independent `tiles × C` by `C × O` GEMMs per block of tiles. A dilated convolution (dilation
+//! `d`) is the same on its dilated grid: a tile's 6×6 inputs and 4×4 outputs are `d` pixels
+//! apart. The input transform reads NHWC rows in place (zeros outside the image); the output
+//! transform adds the bias, the residual and the ReLU as it writes.
+
+use faer::mat::{MatMut, MatRef};
+use faer::{Accum, Par};
+
+use super::{for_each_block, SyncPtr};
+use crate::tensor::{Nhwc, TensorView};
+
+/// Output tile side (m) and input tile side (m + 2).
+const M: usize = 4;
+const T6: usize = 6;
+/// Channels per vector step of the transforms.
+const L: usize = 8;
+
+/// `G`: the weight transform.
+const G: [[f64; 3]; 6] = [
+    [0.25, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+    [0.0, 0.0, 1.0],
+];
+/// The transformed weights of one 3×3 convolution: `U[ξ]` (`C × O`, row-major) for each of the
+/// 36 positions ξ of the 6×6 tile.
+#[derive(Clone, Debug)]
+pub struct WinogradWeights {
+    u: Vec<f32>,
+    c_n: usize,
+    o_n: usize,
+}
+
+impl WinogradWeights {
+    /// From weights in GEMM layout: row `(ky·3 + kx)·C + c`, column `o` (`9C × O`).
+    pub fn from_kxo(weight_kxo: &[f32], c_n: usize, o_n: usize) -> Self {
+        assert_eq!(weight_kxo.len(), 9 * c_n * o_n, "3×3 weights");
+        let mut u = vec![0.0f32; 36 * c_n * o_n];
+        for c in 0..c_n {
+            for o in 0..o_n {
+                let g =
+                    |ky: usize, kx: usize| weight_kxo[((ky * 3 + kx) * c_n + c) * o_n + o] as f64;
+                // G g Gᵀ in f64.
+                let mut gg = [[0.0f64; 3]; 6];
+                for (i, row) in gg.iter_mut().enumerate() {
+                    for (kx, v) in row.iter_mut().enumerate() {
+                        *v = (0..3).map(|ky| G[i][ky] * g(ky, kx)).sum();
+                    }
+                }
+                for i in 0..6 {
+                    for j in 0..6 {
+                        let v: f64 = (0..3).map(|kx| gg[i][kx] * G[j][kx]).sum();
+                        u[((i * 6 + j) * c_n + c) * o_n + o] = v as f32;
+                    }
+                }
+            }
+        }
+        Self { u, c_n, o_n }
+    }
+}
+
+/// Where a convolution's tiles lie: the output is cut into 4×4 tiles of pixels `d` apart, one
+/// set of tiles per phase `(oy mod d, ox mod d)`.
+#[derive(Clone, Copy)]
+struct Tiling {
+    os: Nhwc,
+    dilation: usize,
+    padding: [usize; 2],
+    /// Tiles per phase row and column, for phase 0 (the most).
+    per_phase: [usize; 2],
+}
+
+impl Tiling {
+    fn new(os: Nhwc, dilation: usize, padding: [usize; 2]) -> Self {
+        let d = dilation;
+        let per_phase = [os.h.div_ceil(d).div_ceil(M), os.w.div_ceil(d).div_ceil(M)];
+        Self {
+            os,
+            dilation,
+            padding,
+            per_phase,
+        }
+    }
+
+    fn count(&self) -> usize {
+        self.os.n * self.dilation * self.dilation * self.per_phase[0] * self.per_phase[1]
+    }
+
+    /// Tile `t`'s image and the output pixel of its top-left corner (which may be past the
+    /// image's edge: such outputs are computed and not written).
+    fn origin(&self, t: usize) -> (usize, usize, usize) {
+        let [th, tw] = self.per_phase;
+        let d = self.dilation;
+        let tx = t % tw;
+        let ty = (t / tw) % th;
+        let ph = t / (tw * th);
+        let (phx, phy) = (ph % d, (ph / d) % d);
+        let n = ph / (d * d);
+        (n, phy + ty * M * d, phx + tx * M * d)
+    }
+}
+
+/// Scratch of one block of tiles: the transformed inputs `V[ξ]` (`tiles × C`) and the GEMM
+/// results `Mξ` (`tiles × O`).
+#[derive(Default)]
+pub(crate) struct Scratch {
+    v: Vec<f32>,
+    m: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+}
+
+/// Tiles per block: the block's `V` and `M` stay within about 1 MiB together.
+fn block_tiles(c_n: usize, o_n: usize, tiles: usize, threads: usize) -> usize {
+    let by_cache = (4096 / c_n.max(o_n).max(1)).clamp(8, 64);
+    let by_balance = tiles.div_ceil(4 * threads.max(1)).max(4);
+    by_cache.min(by_balance).min(tiles.max(1))
+}
+
+/// A 3×3, stride-1 convolution by Winograd F(4×4, 3×3): `out = act(conv(input) + bias [+
+/// residual])`. The output shape is checked by the caller (`Conv2d::forward`).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn forward(
+    w: &WinogradWeights,
+    bias: &[f32],
+    dilation: usize,
+    padding: [usize; 2],
+    input: TensorView<'_>,
+    output: &mut [f32],
+    os: Nhwc,
+    residual: Option<&[f32]>,
+    relu: bool,
+    par: Par,
+) {
+    let tiling = Tiling::new(os, dilation, padding);
+    let tiles = tiling.count();
+    let (c_n, o_n) = (w.c_n, w.o_n);
+    let block = block_tiles(c_n, o_n, tiles, par.degree());
+    let blocks = tiles.div_ceil(block);
+    let out = SyncPtr(output.as_mut_ptr());
+    let out_len = output.len();
+    for_each_block(blocks, par, |b| {
+        let t0 = b * block;
+        let len = block.min(tiles - t0);
+        SCRATCH.with(|s| {
+            let s = &mut *s.borrow_mut();
+            s.v.resize(36 * len * c_n, 0.0);
+            s.m.resize(36 * len * o_n, 0.0);
+            crate::vectorised!(input_transform(&tiling, input, t0, len, &mut s.v));
+            for xi in 0..36 {
+                let lhs =
+                    MatRef::from_row_major_slice(&s.v[xi * len * c_n..][..len * c_n], len, c_n);
+                let rhs =
+                    MatRef::from_row_major_slice(&w.u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n);
+                let dst = MatMut::from_row_major_slice_mut(
+                    &mut s.m[xi * len * o_n..][..len * o_n],
+                    len,
+                    o_n,
+                );
+                faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+            }
+            let epi = Epi {
+                bias,
+                residual,
+                relu,
+                out,
+                out_len,
+            };
+            crate::vectorised!(output_transform(&tiling, &s.m, t0, len, o_n, &epi));
+        });
+    });
+}
+
+/// What the output transform adds, and where it writes: blocks write through a shared pointer
+/// because their tiles' pixels interleave in memory, though no pixel is in two tiles.
+struct Epi<'a> {
+    bias: &'a [f32],
+    residual: Option<&'a [f32]>,
+    relu: bool,
+    out: SyncPtr,
+    out_len: usize,
+}
+
+/// `Bᵀ x` down one column of six `L`-channel vectors.
+#[inline(always)]
+fn bt6(x: &[[f32; L]; 6]) -> [[f32; L]; 6] {
+    let mut y = [[0.0f32; L]; 6];
+    for l in 0..L {
+        let [d0, d1, d2, d3, d4, d5] = [x[0][l], x[1][l], x[2][l], x[3][l], x[4][l], x[5][l]];
+        y[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
+        y[1][l] = -4.0 * d1 - 4.0 * d2 + d3 + d4;
+        y[2][l] = 4.0 * d1 - 4.0 * d2 - d3 + d4;
+        y[3][l] = -2.0 * d1 - d2 + 2.0 * d3 + d4;
+        y[4][l] = 2.0 * d1 - d2 - 2.0 * d3 + d4;
+        y[5][l] = 4.0 * d1 - 5.0 * d3 + d5;
+    }
+    y
+}
+
+/// `Aᵀ x` down one column of six `L`-channel vectors.
+#[inline(always)]
+fn at6(x: &[[f32; L]; 6]) -> [[f32; L]; 4] {
+    let mut y = [[0.0f32; L]; 4];
+    for l in 0..L {
+        let [m0, m1, m2, m3, m4, m5] = [x[0][l], x[1][l], x[2][l], x[3][l], x[4][l], x[5][l]];
+        let (a, b) = (m1 + m2, m1 - m2);
+        let (c, e) = (m3 + m4, m3 - m4);
+        y[0][l] = m0 + a + c;
+        y[1][l] = b + 2.0 * e;
+        y[2][l] = a + 4.0 * c;
+        y[3][l] = b + 8.0 * e + m5;
+    }
+    y
+}
+
+/// `V[ξ][t][c] = (Bᵀ d B)[ξ]` for the block's tiles, `d` the tile's 6×6 inputs of channel `c`.
+#[inline(always)]
+fn input_transform(tiling: &Tiling, input: TensorView<'_>, t0: usize, len: usize, v: &mut [f32]) {
+    let is = input.shape();
+    let c_n = is.c;
+    let data = input.data();
+    let d = tiling.dilation;
+    for t in 0..len {
+        let (n, oy0, ox0) = tiling.origin(t0 + t);
+        // The 6×6 input pixels' offsets, None outside the image.
+        let mut at = [[None; T6]; T6];
+        for (j, row) in at.iter_mut().enumerate() {
+            let iy = (oy0 + j * d) as isize - tiling.padding[0] as isize;
+            for (k, a) in row.iter_mut().enumerate() {
+                let ix = (ox0 + k * d) as isize - tiling.padding[1] as isize;
+                if iy >= 0 && ix >= 0 && (iy as usize) < is.h && (ix as usize) < is.w {
+                    *a = Some(is.index(n, iy as usize, ix as usize, 0));
+                }
+            }
+        }
+        for c0 in (0..c_n).step_by(L) {
+            let lanes = L.min(c_n - c0);
+            let mut x = [[[0.0f32; L]; T6]; T6];
+            for j in 0..T6 {
+                for k in 0..T6 {
+                    if let Some(a) = at[j][k] {
+                        x[k][j][..lanes].copy_from_slice(&data[a + c0..a + c0 + lanes]);
+                    }
+                }
+            }
+            // Columns first (x[k] is column k, rows j), then rows.
+            let mut cols = [[[0.0f32; L]; T6]; T6];
+            for k in 0..T6 {
+                cols[k] = bt6(&x[k]);
+            }
+            for i in 0..T6 {
+                let row: [[f32; L]; 6] = std::array::from_fn(|k| cols[k][i]);
+                let y = bt6(&row);
+                for (jj, yv) in y.iter().enumerate() {
+                    let at = ((i * 6 + jj) * len + t) * c_n + c0;
+                    v[at..at + lanes].copy_from_slice(&yv[..lanes]);
+                }
+            }
+        }
+    }
+}
+
+/// The 4×4 outputs of each tile from `M[ξ][t][o]`: `Aᵀ M A`, then the bias, residual and ReLU,
+/// written where the tile's pixels are inside the image.
+#[inline(always)]
+fn output_transform(tiling: &Tiling, m: &[f32], t0: usize, len: usize, o_n: usize, epi: &Epi<'_>) {
+    let os = tiling.os;
+    let d = tiling.dilation;
+    for t in 0..len {
+        let (n, oy0, ox0) = tiling.origin(t0 + t);
+        for o0 in (0..o_n).step_by(L) {
+            let lanes = L.min(o_n - o0);
+            let mut x = [[[0.0f32; L]; T6]; T6];
+            for (i, row) in x.iter_mut().enumerate() {
+                for (j, xv) in row.iter_mut().enumerate() {
+                    let at = ((i * 6 + j) * len + t) * o_n + o0;
+                    xv[..lanes].copy_from_slice(&m[at..at + lanes]);
+                }
+            }
+            // Rows of the 6×6 down to 4, then columns.
+            let mut rows = [[[0.0f32; L]; M]; T6];
+            for (j, r) in rows.iter_mut().enumerate() {
+                let col: [[f32; L]; 6] = std::array::from_fn(|i| x[i][j]);
+                *r = at6(&col);
+            }
+            for yi in 0..M {
+                let oy = oy0 + yi * d;
+                if oy >= os.h {
+                    break;
+                }
+                let row: [[f32; L]; 6] = std::array::from_fn(|j| rows[j][yi]);
+                let y = at6(&row);
+                for (xi, yv) in y.iter().enumerate() {
+                    let ox = ox0 + xi * d;
+                    if ox >= os.w {
+                        break;
+                    }
+                    let at = os.index(n, oy, ox, o0);
+                    assert!(at + lanes <= epi.out_len, "inside the output");
+                    // SAFETY: in bounds (just checked); pixel (n, oy, ox) belongs to this tile
+                    // alone, and each tile to one block, so no other thread touches these values.
+                    let dst = unsafe { epi.out.slice(at, lanes) };
+                    let res = epi.residual.map(|r| &r[at..at + lanes]);
+                    for l in 0..lanes {
+                        let mut v = yv[l] + epi.bias[o0 + l];
+                        if let Some(r) = res {
+                            v += r[l];
+                        }
+                        if epi.relu {
+                            v = v.max(0.0);
+                        }
+                        dst[l] = v;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `Bᵀ`: the input transform.
+    const BT: [[f64; 6]; 6] = [
+        [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+        [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+        [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+        [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+        [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+        [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+    ];
+    /// `Aᵀ`: the output transform.
+    const AT: [[f64; 6]; 4] = [
+        [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+        [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
+        [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
+        [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
+    ];
+
+    /// The explicit formulas of [`bt6`] and [`at6`] are `Bᵀ` and `Aᵀ`, and with `G` they
+    /// compute the 1-D correlation F(4, 3): `y = Aᵀ [(G g) ⊙ (Bᵀ d)]`, `y_i = Σ_k g_k d_(i+k)`.
+    #[test]
+    fn the_transforms_compute_a_correlation_of_four_outputs() {
+        let d: [f32; 6] = [0.3, -1.2, 2.5, 0.7, -0.4, 1.9];
+        let g: [f32; 3] = [0.8, -0.6, 1.1];
+        let lanes = |v: &[f32; 6]| -> [[f32; L]; 6] { std::array::from_fn(|j| [v[j]; L]) };
+        let btd = bt6(&lanes(&d));
+        for (i, row) in BT.iter().enumerate() {
+            let want: f64 = (0..6).map(|j| row[j] * d[j] as f64).sum();
+            assert!((btd[i][0] as f64 - want).abs() < 1e-5, "Bᵀ row {i}");
+        }
+        let gg: [f32; 6] =
+            std::array::from_fn(|i| (0..3).map(|k| G[i][k] * g[k] as f64).sum::<f64>() as f32);
+        let prod: [f32; 6] = std::array::from_fn(|i| gg[i] * btd[i][0]);
+        let y = at6(&lanes(&prod));
+        for (i, row) in AT.iter().enumerate() {
+            let via_at: f64 = (0..6).map(|j| row[j] * prod[j] as f64).sum();
+            assert!((y[i][0] as f64 - via_at).abs() < 1e-5, "Aᵀ row {i}");
+            let want: f32 = (0..3).map(|k| g[k] * d[i + k]).sum();
+            assert!(
+                (y[i][0] - want).abs() < 1e-5,
+                "output {i}: {} vs {want}",
+                y[i][0]
+            );
+        }
+    }
+}
