@@ -582,6 +582,16 @@ impl Conv2d {
             let row = &mut patch[i * k_n..(i + 1) * k_n];
             for ky in 0..kh {
                 let iy = (oy * p.stride[0] + ky * p.dilation[0]) as isize - p.padding[0] as isize;
+                let ix0 = (ox * p.stride[1]) as isize - p.padding[1] as isize;
+                let inside = iy >= 0 && (iy as usize) < is.h && ix0 >= 0;
+                if inside && p.dilation[1] == 1 && ix0 as usize + kw <= is.w {
+                    // The kernel row's pixels are adjacent in the input: one copy (the stem's
+                    // 3 channels would otherwise be 7 copies of 3 floats).
+                    let at = is.index(n, iy as usize, ix0 as usize, 0);
+                    row[ky * kw * c_n..(ky + 1) * kw * c_n]
+                        .copy_from_slice(&data[at..at + kw * c_n]);
+                    continue;
+                }
                 for kx in 0..kw {
                     let ix =
                         (ox * p.stride[1] + kx * p.dilation[1]) as isize - p.padding[1] as isize;

@@ -107,24 +107,27 @@ impl Tiling {
 /// Scratch of one block of tiles: the transformed inputs `V[ξ]` (`tiles × C`) and the GEMM
 /// results `Mξ` (`tiles × O`).
 #[derive(Default)]
-pub(crate) struct Scratch {
+struct Scratch {
     v: Vec<f32>,
     m: Vec<f32>,
 }
 
 thread_local! {
+    // On the calling thread: the workers of a forward pass write into it through pointers.
     static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
 }
 
-/// Tiles per block: the block's `V` and `M` stay within about 1 MiB together.
-fn block_tiles(c_n: usize, o_n: usize, tiles: usize, threads: usize) -> usize {
-    let by_cache = (4096 / c_n.max(o_n).max(1)).clamp(8, 64);
-    let by_balance = tiles.div_ceil(4 * threads.max(1)).max(4);
-    by_cache.min(by_balance).min(tiles.max(1))
+/// Tiles per block: `V` of about 8 MiB (each GEMM reads one 36th of it), and long GEMMs (at
+/// least 64 rows): short ones spend their time packing the weights.
+fn block_tiles(c_n: usize, o_n: usize, tiles: usize) -> usize {
+    let by_size = (1usize << 21) / (36 * c_n.max(o_n).max(1));
+    by_size.clamp(64, 1024).min(tiles.max(1))
 }
 
 /// A 3×3, stride-1 convolution by Winograd F(4×4, 3×3): `out = act(conv(input) + bias [+
-/// residual])`. The output shape is checked by the caller (`Conv2d::forward`).
+/// residual])`. The output shape is checked by the caller (`Conv2d::forward`). Each block of
+/// tiles runs in three phases, each split across the threads: the input transform (by tiles),
+/// the 36 GEMMs (by ξ), the output transform (by tiles).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn forward(
     w: &WinogradWeights,
@@ -141,39 +144,50 @@ pub(crate) fn forward(
     let tiling = Tiling::new(os, dilation, padding);
     let tiles = tiling.count();
     let (c_n, o_n) = (w.c_n, w.o_n);
-    let block = block_tiles(c_n, o_n, tiles, par.degree());
-    let blocks = tiles.div_ceil(block);
-    let out = SyncPtr(output.as_mut_ptr());
-    let out_len = output.len();
-    for_each_block(blocks, par, |b| {
-        let t0 = b * block;
-        let len = block.min(tiles - t0);
-        SCRATCH.with(|s| {
-            let s = &mut *s.borrow_mut();
-            s.v.resize(36 * len * c_n, 0.0);
-            s.m.resize(36 * len * o_n, 0.0);
-            crate::vectorised!(input_transform(&tiling, input, t0, len, &mut s.v));
-            for xi in 0..36 {
-                let lhs =
-                    MatRef::from_row_major_slice(&s.v[xi * len * c_n..][..len * c_n], len, c_n);
+    let block = block_tiles(c_n, o_n, tiles);
+    let epi = Epi {
+        bias,
+        residual,
+        relu,
+        out: SyncPtr(output.as_mut_ptr()),
+        out_len: output.len(),
+    };
+    SCRATCH.with(|s| {
+        let s = &mut *s.borrow_mut();
+        s.v.resize(36 * block * c_n, 0.0);
+        s.m.resize(36 * block * o_n, 0.0);
+        let (v, m) = (SyncPtr(s.v.as_mut_ptr()), SyncPtr(s.m.as_mut_ptr()));
+        for t0 in (0..tiles).step_by(block) {
+            let len = block.min(tiles - t0);
+            let chunk = len.div_ceil(4 * par.degree()).max(8);
+            let chunks = len.div_ceil(chunk);
+            let range = |k: usize| (k * chunk, len.min((k + 1) * chunk));
+            for_each_block(chunks, par, |k| {
+                let (a, b) = range(k);
+                crate::vectorised!(input_transform(&tiling, input, t0, len, a..b, v));
+            });
+            for_each_block(36, par, |xi| {
+                // SAFETY: V is written (above) and read here in turn; each ξ's slices of V, U and
+                // M are in bounds (sized for `block >= len` tiles), and M[ξ] is this task's own.
+                let (vx, mx) = unsafe {
+                    (
+                        &*v.slice(xi * len * c_n, len * c_n),
+                        m.slice(xi * len * o_n, len * o_n),
+                    )
+                };
+                let lhs = MatRef::from_row_major_slice(vx, len, c_n);
                 let rhs =
                     MatRef::from_row_major_slice(&w.u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n);
-                let dst = MatMut::from_row_major_slice_mut(
-                    &mut s.m[xi * len * o_n..][..len * o_n],
-                    len,
-                    o_n,
-                );
+                let dst = MatMut::from_row_major_slice_mut(mx, len, o_n);
                 faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
-            }
-            let epi = Epi {
-                bias,
-                residual,
-                relu,
-                out,
-                out_len,
-            };
-            crate::vectorised!(output_transform(&tiling, &s.m, t0, len, o_n, &epi));
-        });
+            });
+            // SAFETY: M is complete (the GEMM phase has joined) and only read from here on.
+            let mref = unsafe { &*m.slice(0, 36 * len * o_n) };
+            for_each_block(chunks, par, |k| {
+                let (a, b) = range(k);
+                crate::vectorised!(output_transform(&tiling, mref, t0, len, a..b, o_n, &epi));
+            });
+        }
     });
 }
 
@@ -187,10 +201,32 @@ struct Epi<'a> {
     out_len: usize,
 }
 
-/// `Bᵀ x` down one column of six `L`-channel vectors.
+/// `L` values from `at`: a fixed-size copy (vector moves, not a `memmove` call).
 #[inline(always)]
-fn bt6(x: &[[f32; L]; 6]) -> [[f32; L]; 6] {
-    let mut y = [[0.0f32; L]; 6];
+fn lanes_at(data: &[f32], at: usize) -> [f32; L] {
+    data[at..at + L].try_into().expect("L values")
+}
+
+/// `lanes <= L` values from `at`, zeros after them.
+#[inline(always)]
+fn padded(data: &[f32], at: usize, lanes: usize) -> [f32; L] {
+    if lanes == L {
+        return lanes_at(data, at);
+    }
+    let mut p = [0.0; L];
+    p[..lanes].copy_from_slice(&data[at..at + lanes]);
+    p
+}
+
+#[inline(always)]
+fn store_lanes(dst: &mut [f32], v: &[f32; L]) {
+    let dst: &mut [f32; L] = dst.try_into().expect("L values");
+    *dst = *v;
+}
+
+/// `y = Bᵀ x` for six `L`-channel vectors (`x[j]` the j-th).
+#[inline(always)]
+fn bt6(x: &[[f32; L]; 6], y: &mut [[f32; L]; 6]) {
     for l in 0..L {
         let [d0, d1, d2, d3, d4, d5] = [x[0][l], x[1][l], x[2][l], x[3][l], x[4][l], x[5][l]];
         y[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
@@ -200,13 +236,11 @@ fn bt6(x: &[[f32; L]; 6]) -> [[f32; L]; 6] {
         y[4][l] = 2.0 * d1 - d2 - 2.0 * d3 + d4;
         y[5][l] = 4.0 * d1 - 5.0 * d3 + d5;
     }
-    y
 }
 
-/// `Aᵀ x` down one column of six `L`-channel vectors.
+/// `y = Aᵀ x` for six `L`-channel vectors.
 #[inline(always)]
-fn at6(x: &[[f32; L]; 6]) -> [[f32; L]; 4] {
-    let mut y = [[0.0f32; L]; 4];
+fn at6(x: &[[f32; L]; 6], y: &mut [[f32; L]; 4]) {
     for l in 0..L {
         let [m0, m1, m2, m3, m4, m5] = [x[0][l], x[1][l], x[2][l], x[3][l], x[4][l], x[5][l]];
         let (a, b) = (m1 + m2, m1 - m2);
@@ -216,23 +250,35 @@ fn at6(x: &[[f32; L]; 6]) -> [[f32; L]; 4] {
         y[2][l] = a + 4.0 * c;
         y[3][l] = b + 8.0 * e + m5;
     }
-    y
 }
 
-/// `V[ξ][t][c] = (Bᵀ d B)[ξ]` for the block's tiles, `d` the tile's 6×6 inputs of channel `c`.
+/// `V[ξ][t][c] = (Bᵀ d B)[ξ]` for tiles `tiles` of the block at `t0`, `d` the tile's 6×6
+/// inputs of channel `c`.
 #[inline(always)]
-fn input_transform(tiling: &Tiling, input: TensorView<'_>, t0: usize, len: usize, v: &mut [f32]) {
+fn input_transform(
+    tiling: &Tiling,
+    input: TensorView<'_>,
+    t0: usize,
+    len: usize,
+    tiles: std::ops::Range<usize>,
+    v: SyncPtr,
+) {
     let is = input.shape();
     let c_n = is.c;
     let data = input.data();
     let d = tiling.dilation;
-    for t in 0..len {
+    // Overwritten whole for every tile and channel group.
+    let mut row = [[0.0f32; L]; T6];
+    let mut rows = [[[0.0f32; L]; T6]; T6]; // rows[j] = (d B) row j
+    let mut col = [[0.0f32; L]; T6];
+    let mut out = [[0.0f32; L]; T6];
+    for t in tiles {
         let (n, oy0, ox0) = tiling.origin(t0 + t);
         // The 6×6 input pixels' offsets, None outside the image.
         let mut at = [[None; T6]; T6];
-        for (j, row) in at.iter_mut().enumerate() {
+        for (j, r) in at.iter_mut().enumerate() {
             let iy = (oy0 + j * d) as isize - tiling.padding[0] as isize;
-            for (k, a) in row.iter_mut().enumerate() {
+            for (k, a) in r.iter_mut().enumerate() {
                 let ix = (ox0 + k * d) as isize - tiling.padding[1] as isize;
                 if iy >= 0 && ix >= 0 && (iy as usize) < is.h && (ix as usize) < is.w {
                     *a = Some(is.index(n, iy as usize, ix as usize, 0));
@@ -241,25 +287,30 @@ fn input_transform(tiling: &Tiling, input: TensorView<'_>, t0: usize, len: usize
         }
         for c0 in (0..c_n).step_by(L) {
             let lanes = L.min(c_n - c0);
-            let mut x = [[[0.0f32; L]; T6]; T6];
+            // Along each row first (d B), then down each column (Bᵀ (d B)).
             for j in 0..T6 {
                 for k in 0..T6 {
-                    if let Some(a) = at[j][k] {
-                        x[k][j][..lanes].copy_from_slice(&data[a + c0..a + c0 + lanes]);
-                    }
+                    row[k] = match at[j][k] {
+                        Some(a) => padded(data, a + c0, lanes),
+                        None => [0.0; L],
+                    };
                 }
+                bt6(&row, &mut rows[j]);
             }
-            // Columns first (x[k] is column k, rows j), then rows.
-            let mut cols = [[[0.0f32; L]; T6]; T6];
-            for k in 0..T6 {
-                cols[k] = bt6(&x[k]);
-            }
-            for i in 0..T6 {
-                let row: [[f32; L]; 6] = std::array::from_fn(|k| cols[k][i]);
-                let y = bt6(&row);
-                for (jj, yv) in y.iter().enumerate() {
+            for jj in 0..T6 {
+                for j in 0..T6 {
+                    col[j] = rows[j][jj];
+                }
+                bt6(&col, &mut out);
+                for (i, yv) in out.iter().enumerate() {
                     let at = ((i * 6 + jj) * len + t) * c_n + c0;
-                    v[at..at + lanes].copy_from_slice(&yv[..lanes]);
+                    // SAFETY: inside V (sized 36 · len · C); tile t's values are this task's.
+                    let dst = unsafe { v.slice(at, lanes) };
+                    if lanes == L {
+                        store_lanes(dst, yv);
+                    } else {
+                        dst.copy_from_slice(&yv[..lanes]);
+                    }
                 }
             }
         }
@@ -269,36 +320,44 @@ fn input_transform(tiling: &Tiling, input: TensorView<'_>, t0: usize, len: usize
 /// The 4×4 outputs of each tile from `M[ξ][t][o]`: `Aᵀ M A`, then the bias, residual and ReLU,
 /// written where the tile's pixels are inside the image.
 #[inline(always)]
-fn output_transform(tiling: &Tiling, m: &[f32], t0: usize, len: usize, o_n: usize, epi: &Epi<'_>) {
+fn output_transform(
+    tiling: &Tiling,
+    m: &[f32],
+    t0: usize,
+    len: usize,
+    tiles: std::ops::Range<usize>,
+    o_n: usize,
+    epi: &Epi<'_>,
+) {
     let os = tiling.os;
     let d = tiling.dilation;
-    for t in 0..len {
+    let mut x = [[0.0f32; L]; T6];
+    let mut rows = [[[0.0f32; L]; M]; T6]; // rows[i] = (M A) row i
+    let mut col = [[0.0f32; L]; T6];
+    let mut y = [[0.0f32; L]; M];
+    for t in tiles {
         let (n, oy0, ox0) = tiling.origin(t0 + t);
         for o0 in (0..o_n).step_by(L) {
             let lanes = L.min(o_n - o0);
-            let mut x = [[[0.0f32; L]; T6]; T6];
-            for (i, row) in x.iter_mut().enumerate() {
-                for (j, xv) in row.iter_mut().enumerate() {
-                    let at = ((i * 6 + j) * len + t) * o_n + o0;
-                    xv[..lanes].copy_from_slice(&m[at..at + lanes]);
+            let bias = padded(epi.bias, o0, lanes);
+            for i in 0..T6 {
+                for (j, xv) in x.iter_mut().enumerate() {
+                    *xv = padded(m, ((i * 6 + j) * len + t) * o_n + o0, lanes);
                 }
+                at6(&x, &mut rows[i]);
             }
-            // Rows of the 6×6 down to 4, then columns.
-            let mut rows = [[[0.0f32; L]; M]; T6];
-            for (j, r) in rows.iter_mut().enumerate() {
-                let col: [[f32; L]; 6] = std::array::from_fn(|i| x[i][j]);
-                *r = at6(&col);
-            }
-            for yi in 0..M {
-                let oy = oy0 + yi * d;
-                if oy >= os.h {
+            for xi in 0..M {
+                let ox = ox0 + xi * d;
+                if ox >= os.w {
                     break;
                 }
-                let row: [[f32; L]; 6] = std::array::from_fn(|j| rows[j][yi]);
-                let y = at6(&row);
-                for (xi, yv) in y.iter().enumerate() {
-                    let ox = ox0 + xi * d;
-                    if ox >= os.w {
+                for i in 0..T6 {
+                    col[i] = rows[i][xi];
+                }
+                at6(&col, &mut y);
+                for (yi, yv) in y.iter().enumerate() {
+                    let oy = oy0 + yi * d;
+                    if oy >= os.h {
                         break;
                     }
                     let at = os.index(n, oy, ox, o0);
@@ -306,16 +365,25 @@ fn output_transform(tiling: &Tiling, m: &[f32], t0: usize, len: usize, o_n: usiz
                     // SAFETY: in bounds (just checked); pixel (n, oy, ox) belongs to this tile
                     // alone, and each tile to one block, so no other thread touches these values.
                     let dst = unsafe { epi.out.slice(at, lanes) };
-                    let res = epi.residual.map(|r| &r[at..at + lanes]);
-                    for l in 0..lanes {
-                        let mut v = yv[l] + epi.bias[o0 + l];
-                        if let Some(r) = res {
-                            v += r[l];
+                    let mut val = [0.0f32; L];
+                    for l in 0..L {
+                        val[l] = yv[l] + bias[l];
+                    }
+                    if let Some(r) = epi.residual {
+                        let r = padded(r, at, lanes);
+                        for l in 0..L {
+                            val[l] += r[l];
                         }
-                        if epi.relu {
-                            v = v.max(0.0);
+                    }
+                    if epi.relu {
+                        for v in &mut val {
+                            *v = v.max(0.0);
                         }
-                        dst[l] = v;
+                    }
+                    if lanes == L {
+                        store_lanes(dst, &val);
+                    } else {
+                        dst.copy_from_slice(&val[..lanes]);
                     }
                 }
             }
@@ -351,7 +419,8 @@ mod tests {
         let d: [f32; 6] = [0.3, -1.2, 2.5, 0.7, -0.4, 1.9];
         let g: [f32; 3] = [0.8, -0.6, 1.1];
         let lanes = |v: &[f32; 6]| -> [[f32; L]; 6] { std::array::from_fn(|j| [v[j]; L]) };
-        let btd = bt6(&lanes(&d));
+        let mut btd = [[0.0f32; L]; 6];
+        bt6(&lanes(&d), &mut btd);
         for (i, row) in BT.iter().enumerate() {
             let want: f64 = (0..6).map(|j| row[j] * d[j] as f64).sum();
             assert!((btd[i][0] as f64 - want).abs() < 1e-5, "Bᵀ row {i}");
@@ -359,7 +428,8 @@ mod tests {
         let gg: [f32; 6] =
             std::array::from_fn(|i| (0..3).map(|k| G[i][k] * g[k] as f64).sum::<f64>() as f32);
         let prod: [f32; 6] = std::array::from_fn(|i| gg[i] * btd[i][0]);
-        let y = at6(&lanes(&prod));
+        let mut y = [[0.0f32; L]; 4];
+        at6(&lanes(&prod), &mut y);
         for (i, row) in AT.iter().enumerate() {
             let via_at: f64 = (0..6).map(|j| row[j] * prod[j] as f64).sum();
             assert!((y[i][0] as f64 - via_at).abs() < 1e-5, "Aᵀ row {i}");
