@@ -19,13 +19,14 @@ use crate::boxes::{decode, nms, BoxXyxy};
 use crate::error::DetectorError;
 use crate::fusion::{fold_into, fuse_weights};
 use crate::layer4::{self, FoldedLayer4, Layer4};
-use crate::linalg::{bias_act, conv3x3, linear, matmul_nt, split_taps};
+use crate::linalg::{bias_act, linear, matmul_nt, split_taps};
 use crate::roi_align::{roi_align, RoiAlignParams};
 use faer::Par;
 use rand::{Rng, SeedableRng};
 use sketchgrasp_model::config::{ModelConfig, RoiHeadKind};
 use sketchgrasp_model::grasp::Grasp;
-use sketchgrasp_model::{NamedTensor, TensorView, Weights};
+use sketchgrasp_model::ops::{Conv2d, Conv2dParams, Epilogue};
+use sketchgrasp_model::{NamedTensor, Nhwc, Tensor, TensorView, Weights};
 
 /// Names and PyTorch shapes of the light head's tensors, in load order (config.rs's table).
 pub fn head_tensor_specs(cfg: &ModelConfig) -> Result<Vec<(String, Vec<usize>)>, DetectorError> {
@@ -122,12 +123,32 @@ pub fn random_head_tensors(
     Ok(out)
 }
 
+/// A 3×3, padding-1 convolution from nine `M × C` tap matrices (`t = ky·3 + kx`) and its bias.
+fn rpn_conv(taps: &[Vec<f32>], c: usize, m: usize, bias: &[f32]) -> Result<Conv2d, DetectorError> {
+    let mut oihw = vec![0.0f32; m * c * 9];
+    for (t, tap) in taps.iter().enumerate() {
+        for o in 0..m {
+            for i in 0..c {
+                oihw[(o * c + i) * 9 + t] = tap[o * c + i];
+            }
+        }
+    }
+    Conv2d::new(
+        Conv2dParams::new(c, m, 3).padding(1),
+        &oihw,
+        Some(bias),
+        None,
+    )
+    .map_err(DetectorError::from)
+}
+
 /// What Fs becomes once per sketch: the fusion folded into the RPN conv taps and the ROI reduction.
 #[derive(Clone, Debug)]
 pub struct FoldedQuery {
     channels: usize,
-    /// Nine `M × C` tap matrices, `t = ky·3 + kx`.
-    rpn_taps: Vec<Vec<f32>>,
+    /// The RPN's 3×3 convolution with the fusion folded in, its bias and ReLU: the trunk's
+    /// fast convolution (Winograd where it applies).
+    rpn_conv: Conv2d,
     roi: RoiFold,
 }
 
@@ -315,13 +336,14 @@ impl GraspHead {
             });
         }
         let fused = fuse_weights(&self.fusion, fs);
+        let taps: Vec<Vec<f32>> = self
+            .rpn_taps
+            .iter()
+            .map(|t| fold_into(t, &fused, c, self.par))
+            .collect();
         Ok(FoldedQuery {
             channels: c,
-            rpn_taps: self
-                .rpn_taps
-                .iter()
-                .map(|t| fold_into(t, &fused, c, self.par))
-                .collect(),
+            rpn_conv: rpn_conv(&taps, c, self.cfg.rpn.mid_channels, &self.rpn_conv_b)?,
             roi: match &self.roi {
                 RoiWeights::Light { reduce_w, .. } => {
                     RoiFold::Light(fold_into(reduce_w, &fused, c, self.par))
@@ -360,13 +382,11 @@ impl GraspHead {
         q: &FoldedQuery,
     ) -> Result<RpnMaps, DetectorError> {
         let (h, w) = self.check_inputs(&fc, q)?;
-        let (c, m, a) = (
-            self.channels,
-            self.cfg.rpn.mid_channels,
-            self.cfg.rpn.num_anchors(),
-        );
-        let mut mid = conv3x3(fc.data(), h, w, c, &q.rpn_taps, m, self.par);
-        bias_act(&mut mid, &self.rpn_conv_b, true);
+        let (m, a) = (self.cfg.rpn.mid_channels, self.cfg.rpn.num_anchors());
+        let mut mid = Tensor::zeros(Nhwc::new(1, h, w, m));
+        q.rpn_conv
+            .forward(fc, mid.view_mut(), Epilogue::RELU, self.par)?;
+        let mid = mid.into_vec();
         let both = linear(
             &mid,
             h * w,

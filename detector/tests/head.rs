@@ -64,7 +64,14 @@ fn staged(cfg: &ModelConfig, tensors: &[NamedTensor], seed: u64, h: usize, w: us
 
 #[test]
 fn folded_head_equals_the_literal_computation() {
-    let cfg = small_config();
+    folded_head_equals_the_literal_computation_for(small_config());
+    // 16 channels in and 24 out: the RPN conv runs by Winograd.
+    let mut cfg = small_config();
+    cfg.rpn.mid_channels = 24;
+    folded_head_equals_the_literal_computation_for(cfg);
+}
+
+fn folded_head_equals_the_literal_computation_for(cfg: ModelConfig) {
     let tensors = random_head_tensors(&cfg, 11).unwrap();
     // Larger score/delta weights than the default init so that the comparison is not trivially ~0.
     let tensors: Vec<_> = tensors
