@@ -503,7 +503,7 @@ impl GraspHead {
                 got: format!("{} values for a {h}×{w} map", reduced.len()),
             });
         }
-        let mut feats = roi_align(reduced, h, w, rc, boxes, self.align_params());
+        let mut feats = roi_align(reduced, h, w, rc, boxes, self.align_params(), self.par);
         bias_act(&mut feats, reduce_b, true);
         Ok(feats)
     }
@@ -525,7 +525,7 @@ impl GraspHead {
             (RoiWeights::Layer4(l4), RoiFold::Layer4(f4)) => {
                 let p = self.cfg.roi_head.pool_size;
                 let c = self.channels;
-                let aligned = roi_align(fc.data(), h, w, c, boxes, self.align_params());
+                let aligned = roi_align(fc.data(), h, w, c, boxes, self.align_params(), self.par);
                 let rois = TensorView::new(&aligned, layer4::roi_shape(boxes.len(), p, c))?;
                 l4.forward(f4, rois, self.par)
             }

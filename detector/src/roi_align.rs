@@ -13,6 +13,7 @@
 //! The output of ROI `r` is `P × P × C`, NHWC like its input.
 
 use crate::boxes::BoxXyxy;
+use faer::Par;
 
 /// Scale from input pixels to feature cells (1/stride), output side P, samples per bin edge g.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -65,14 +66,30 @@ pub fn roi_align(
     c: usize,
     boxes: &[BoxXyxy],
     params: RoiAlignParams,
+    par: Par,
 ) -> Vec<f32> {
     debug_assert_eq!(map.len(), h * w * c);
     let pool = params.pool;
-    let mut out = vec![0.0f32; boxes.len() * pool * pool * c];
-    if h == 0 || w == 0 {
+    let per_box = pool * pool * c;
+    let mut out = vec![0.0f32; boxes.len() * per_box];
+    if h == 0 || w == 0 || boxes.is_empty() {
         return out;
     }
-    sketchgrasp_model::vectorised!(align_all(map, h, w, c, boxes, params, &mut out));
+    // Boxes split evenly across the threads; each box's bins are its own.
+    let chunk = boxes.len().div_ceil(par.degree().max(1));
+    let jobs: Vec<(&[BoxXyxy], &mut [f32])> = boxes
+        .chunks(chunk)
+        .zip(out.chunks_mut(chunk * per_box))
+        .collect();
+    let run = |(b, o): (&[BoxXyxy], &mut [f32])| {
+        sketchgrasp_model::vectorised!(align_all(map, h, w, c, b, params, o))
+    };
+    if jobs.len() == 1 {
+        jobs.into_iter().for_each(run);
+    } else {
+        use rayon::prelude::*;
+        jobs.into_par_iter().for_each(run);
+    }
     out
 }
 
@@ -223,6 +240,7 @@ mod tests {
             c,
             &[BoxXyxy::new(8.0, 8.0, 72.0, 60.0)],
             RoiAlignParams::new(1.0 / 16.0, 7, 2),
+            Par::Seq,
         );
         assert!(out.iter().all(|v| (v - 2.5).abs() < 1e-6));
     }
@@ -234,7 +252,15 @@ mod tests {
         let map: Vec<f32> = (0..h * w).map(|i| (i % w) as f32).collect();
         // Box [2.25, 2.75] × [1, 2] in feature units (scale 1): one bin, two samples per edge.
         let b = BoxXyxy::new(2.25, 1.0, 2.75, 2.0);
-        let out = roi_align(&map, h, w, c, &[b], RoiAlignParams::new(1.0, 1, 2));
+        let out = roi_align(
+            &map,
+            h,
+            w,
+            c,
+            &[b],
+            RoiAlignParams::new(1.0, 1, 2),
+            Par::Seq,
+        );
         // Samples at x = 2.25 − 0.5 + (0.25, 0.75)·0.5 = 1.875, 2.125 → mean 2.0.
         assert!((out[0] - 2.0).abs() < 1e-6, "{}", out[0]);
     }
@@ -266,7 +292,15 @@ mod tests {
             ));
         }
         for (pool, g) in [(7, 2), (3, 1), (2, 3)] {
-            let fast = roi_align(&map, h, w, c, &boxes, RoiAlignParams::new(scale, pool, g));
+            let fast = roi_align(
+                &map,
+                h,
+                w,
+                c,
+                &boxes,
+                RoiAlignParams::new(scale, pool, g),
+                Par::rayon(2),
+            );
             let reference =
                 roi_align_reference(&map, h, w, c, &boxes, RoiAlignParams::new(scale, pool, g));
             assert_close(&fast, &reference, 1e-5, "roi_align");
@@ -279,6 +313,7 @@ mod tests {
             c,
             &[BoxXyxy::new(-80.0, -80.0, -40.0, -40.0)],
             RoiAlignParams::new(scale, 7, 2),
+            Par::Seq,
         );
         assert!(out.iter().all(|&v| v == 0.0));
     }
@@ -292,7 +327,15 @@ mod tests {
                 BoxXyxy::new(-4.0, -4.0, 20.0, 12.0),
                 BoxXyxy::new(3.0, 2.0, 9.0, 5.0),
             ];
-            let fast = roi_align(&map, h, w, 2, &boxes, RoiAlignParams::new(0.25, 7, 2));
+            let fast = roi_align(
+                &map,
+                h,
+                w,
+                2,
+                &boxes,
+                RoiAlignParams::new(0.25, 7, 2),
+                Par::rayon(3),
+            );
             let reference =
                 roi_align_reference(&map, h, w, 2, &boxes, RoiAlignParams::new(0.25, 7, 2));
             assert_close(&fast, &reference, 1e-5, "roi_align small maps");

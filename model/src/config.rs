@@ -470,6 +470,15 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_shipped_paper_config_is_the_papers_network_at_1280x720() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/paper-1280x720.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut want = ModelConfig::paper();
+        (want.input.width, want.input.height) = (1280, 720);
+        assert_eq!(ModelConfig::from_toml_str(&text).unwrap(), want);
+    }
+
+    #[test]
     fn paper_config_round_trips_through_toml() {
         let config = ModelConfig::paper();
         let text = config.to_toml_string();

@@ -33,6 +33,10 @@ pub struct Args {
     /// Random weights with this seed instead of the trained model.
     #[arg(long, value_name = "SEED")]
     random_weights: Option<u64>,
+    /// The architecture for `--random-weights`, e.g. `models/paper-1280x720.toml` (the paper's
+    /// network at the paper's camera size) [default: the model directory's `model.toml`].
+    #[arg(long, value_name = "FILE", requires = "random_weights")]
+    model_config: Option<PathBuf>,
     /// Model directory (trained weights); a relative path missing here is looked up in the parent
     /// directories.
     #[arg(long, default_value = "models/default")]
@@ -73,7 +77,7 @@ pub fn run(args: Args) -> Result<()> {
         weights: sketchgrasp_service_runtime::ModelArgs {
             model: crate::model_dir::resolve(&args.model),
             random_weights: args.random_weights,
-            model_config: None,
+            model_config: args.model_config.as_deref().map(crate::model_dir::resolve),
         },
         seed: 1,
         source: Default::default(),
