@@ -64,7 +64,7 @@ impl NormConv {
             (None, true) => self.conv.forward_reference(x, y, e),
             (Some(bn), false) => {
                 self.conv.forward(x, y.rb_mut(), Epilogue::NONE, par)?;
-                bn.apply_image_stats(y, e)
+                bn.apply_image_stats(y, e, par)
             }
             (Some(bn), true) => {
                 self.conv.forward_reference(x, y.rb_mut(), Epilogue::NONE)?;

@@ -261,13 +261,15 @@ fn batch_norm_with_each_images_statistics_matches_its_reference() {
             bn.apply_image_stats_reference(want.view_mut(), epilogue)
                 .unwrap();
             let mut got = x.clone();
-            bn.apply_image_stats(got.view_mut(), epilogue).unwrap();
+            bn.apply_image_stats(got.view_mut(), epilogue, par_threads(2))
+                .unwrap();
             let e = max_rel_err(got.data(), want.data());
             assert!(e < 1e-5, "{shape}: rel err {e}");
         }
         // Without the epilogue each sample's channel has mean β and spread |γ| (unless one pixel).
         let mut y = x.clone();
-        bn.apply_image_stats(y.view_mut(), Epilogue::NONE).unwrap();
+        bn.apply_image_stats(y.view_mut(), Epilogue::NONE, par_threads(1))
+            .unwrap();
         if shape.h * shape.w > 1 {
             for n in 0..shape.n {
                 let vals: Vec<f32> = y.data()[n * per..(n + 1) * per]
@@ -287,7 +289,7 @@ fn batch_norm_with_each_images_statistics_matches_its_reference() {
     let bn = random_bn(&mut rng(70), 4);
     let mut x = Tensor::zeros(Nhwc::new(1, 2, 2, 3));
     let e = bn
-        .apply_image_stats(x.view_mut(), Epilogue::NONE)
+        .apply_image_stats(x.view_mut(), Epilogue::NONE, par_threads(1))
         .unwrap_err();
     assert!(e.to_string().contains("weight"), "{e}");
 }

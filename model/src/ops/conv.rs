@@ -203,48 +203,58 @@ impl BatchNorm {
         &self,
         mut t: TensorViewMut<'_>,
         epilogue: Epilogue<'_>,
+        par: Par,
     ) -> Result<(), ShapeError> {
         let s = t.shape();
         self.check_image_stats(s, &epilogue)?;
-        let (c, per) = (s.c, s.h * s.w * s.c);
+        let per = s.h * s.w * s.c;
         if per == 0 {
             return Ok(());
         }
-        let pixels = (s.h * s.w) as f64;
-        for (n, x) in t.data_mut().chunks_exact_mut(per).enumerate() {
-            let mut mean = vec![0.0f64; c];
-            for px in x.chunks_exact(c) {
-                for (m, &v) in mean.iter_mut().zip(px) {
-                    *m += v as f64;
-                }
-            }
-            mean.iter_mut().for_each(|m| *m /= pixels);
-            let mut var = vec![0.0f64; c];
-            for px in x.chunks_exact(c) {
-                for ((s2, &v), &m) in var.iter_mut().zip(px).zip(&mean) {
-                    let d = v as f64 - m;
-                    *s2 += d * d;
-                }
-            }
-            let mut scale = vec![0.0f32; c];
-            let mut shift = vec![0.0f32; c];
-            for ch in 0..c {
-                let sc = self.weight[ch] as f64 / (var[ch] / pixels + self.eps as f64).sqrt();
-                scale[ch] = sc as f32;
-                shift[ch] = (self.bias[ch] as f64 - mean[ch] * sc) as f32;
-            }
+        // One image per task: each has its own statistics.
+        let data = SyncPtr(t.data_mut().as_mut_ptr());
+        for_each_block(s.n, par, |n| {
+            // SAFETY: image n's values, disjoint from every other task's and inside the tensor.
+            let x = unsafe { data.slice(n * per, per) };
             let residual = epilogue.residual.map(|r| &r.data()[n * per..(n + 1) * per]);
-            for (i, px) in x.chunks_exact_mut(c).enumerate() {
-                for (ch, v) in px.iter_mut().enumerate() {
-                    let mut y = *v * scale[ch] + shift[ch];
-                    if let Some(r) = residual {
-                        y += r[i * c + ch];
-                    }
-                    *v = if epilogue.relu { y.max(0.0) } else { y };
-                }
+            self.normalise_image(x, s.c, residual, epilogue.relu);
+        });
+        Ok(())
+    }
+
+    /// One image's `x = act(BN_image(x) + residual)`, `c` channels a pixel.
+    fn normalise_image(&self, x: &mut [f32], c: usize, residual: Option<&[f32]>, relu: bool) {
+        let pixels = (x.len() / c) as f64;
+        let mut mean = vec![0.0f64; c];
+        for px in x.chunks_exact(c) {
+            for (m, &v) in mean.iter_mut().zip(px) {
+                *m += v as f64;
             }
         }
-        Ok(())
+        mean.iter_mut().for_each(|m| *m /= pixels);
+        let mut var = vec![0.0f64; c];
+        for px in x.chunks_exact(c) {
+            for ((s2, &v), &m) in var.iter_mut().zip(px).zip(&mean) {
+                let d = v as f64 - m;
+                *s2 += d * d;
+            }
+        }
+        let mut scale = vec![0.0f32; c];
+        let mut shift = vec![0.0f32; c];
+        for ch in 0..c {
+            let sc = self.weight[ch] as f64 / (var[ch] / pixels + self.eps as f64).sqrt();
+            scale[ch] = sc as f32;
+            shift[ch] = (self.bias[ch] as f64 - mean[ch] * sc) as f32;
+        }
+        for (i, px) in x.chunks_exact_mut(c).enumerate() {
+            for (ch, v) in px.iter_mut().enumerate() {
+                let mut y = *v * scale[ch] + shift[ch];
+                if let Some(r) = residual {
+                    y += r[i * c + ch];
+                }
+                *v = if relu { y.max(0.0) } else { y };
+            }
+        }
     }
 
     /// Reference for [`BatchNorm::apply_image_stats`]: each sample and channel on its own, in f64.
