@@ -27,7 +27,7 @@ run() { # NAME COMMAND...
 }
 
 run trunk bash -c "for s in '480 640' '720 1280'; do set -- \$s; for t in 1 2; do
-    $exe bench trunk --height \$1 --width \$2 --threads \$t --vs ort --runs 5 --json $out/trunk-\$2x\$1-t\$t.json >/dev/null
+    $exe bench trunk --height \$1 --width \$2 --threads \$t --vs ort --runs 9 --json $out/trunk-\$2x\$1-t\$t.json >/dev/null
 done; done"
 run head "$exe" bench head --model models/default --runs 5 --threads 1 --append "$out/head.md"
 run sketch "$exe" bench sketch --nodes 256 --iters 200 --threads 1 --reference-iters 20
@@ -35,6 +35,10 @@ run ipc "$exe" bench ipc --samples 300 --json "$out/ipc.json"
 run pipeline bash -c "for s in '240 320' '480 640'; do set -- \$s;
     $exe bench pipeline --height \$1 --width \$2 --frames 40 --warmup 2 --json $out/pipeline-\$2x\$1.json >/dev/null
 done"
+# The paper's network at 1280x720 through the process graph, then ORT's trunk alone right after.
+run paper bash -c "$exe bench pipeline --height 720 --width 1280 --frames 10 --warmup 2 \
+    --model-config models/paper-1280x720.toml --random-weights 1 --json $out/paper.json >/dev/null
+    $exe bench trunk --height 720 --width 1280 --threads 2 --vs ort --runs 5 --json $out/paper-trunk.json >/dev/null"
 # Tracing overhead within one run: /proc sampled only in alternate 2 s windows.
 run trace "$exe" bench pipeline --height 240 --width 320 --frames "$duty_frames" --warmup 2 \
     --trace-duty 2 --json "$out/duty.json"
@@ -64,10 +68,10 @@ print("by side in one run, not absolute times across runs. History is in git.\n"
 
 print("## ResNet-50 trunk (conv1..layer3): ours against ONNX Runtime\n")
 print("Seeded random weights, the same input, the two engines interleaved (ours, ORT, ...; one warm-up,")
-print("median of 5). `ratio` = our wall time / ORT's; `cpu_ratio` the same for CPU time; `max_rel_err` =")
+print("median of 9). `ratio` = our wall time / ORT's; `cpu_ratio` the same for CPU time; `max_rel_err` =")
 print("max |ours − ORT| / max |ORT|. Ours runs its stride-1 3×3 convolutions by Winograd F(4×4, 3×3);")
 print("`3×3 by im2col` is the same trunk with them by im2col + GEMM, timed in the same loop.\n")
-print("```sh\nsketchgrasp bench trunk --height H --width W --threads T --vs ort --runs 5 --json FILE\n```\n")
+print("```sh\nsketchgrasp bench trunk --height H --width W --threads T --vs ort --runs 9 --json FILE\n```\n")
 print(ran("trunk") + "\n")
 print("| input | threads | GMAC | ours ms | 3×3 by im2col ms | ORT ms | `ratio` | `cpu_ratio` | `max_rel_err` |")
 print("|---|---|---|---|---|---|---|---|---|")
@@ -122,6 +126,21 @@ print("| stage | 320×240 p50 / p99 ms | 640×480 p50 / p99 ms |")
 print("|---|---|---|")
 for (name, x), (_, y) in zip(stages(a), stages(b)):
     print(f"| {name} | {x['p50']:.1f} / {x['p99']:.1f} | {y['p50']:.1f} / {y['p99']:.1f} |")
+
+print("\n## The paper's network at 1280×720 against ONNX Runtime's trunk alone\n")
+print("The whole graph with the paper's network (`models/paper-1280x720.toml`: ResNet-50, graph")
+print("encoder H = 128, RPN 512, light head 256/1024; random weights) on 1280×720 frames, then ORT's")
+print("ResNet-50 trunk (conv1..layer3) at 1280×720 on 2 threads, one right after the other.\n")
+print("```sh\nsketchgrasp bench pipeline --height 720 --width 1280 --frames 10 --warmup 2 --model-config models/paper-1280x720.toml --random-weights 1 --json FILE")
+print("sketchgrasp bench trunk --height 720 --width 1280 --threads 2 --vs ort --runs 5 --json FILE\n```\n")
+print(ran("paper") + "\n")
+pa, pt = j("paper.json")["latency_ms"], j("paper-trunk.json")
+print("| what | p50 ms |")
+print("|---|---|")
+for k in ["image_encoder", "grasp_detector", "end_to_end"]:
+    print(f"| ours, {k} | {pa[k]['p50']:.0f} |")
+print(f"| ORT, trunk alone | {pt['ort_ms']:.0f} |")
+print(f"\nOur whole network end to end over ORT's trunk alone: **{pa['end_to_end']['p50'] / pt['ort_ms']:.2f}×** (goal ≤ 1.15×).")
 
 print("\n## Tracing overhead: frames traced and untraced in one run\n")
 print("All that `--trace` adds to a run is the collector thread reading `/proc` 4 times a second")

@@ -107,14 +107,17 @@ pub fn run(args: Args) -> Result<()> {
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
     let (mut ours_cpu, mut theirs_cpu) = (Vec::new(), Vec::new());
     for i in 0..args.runs {
+        settle();
         let (t0, c0) = (Instant::now(), cpu_time_ms());
         trunk.forward_into(input.view(), out.view_mut(), par)?;
         ours.push(t0.elapsed().as_secs_f64() * 1e3);
         ours_cpu.push(cpu_time_ms() - c0);
+        settle();
         let t0 = Instant::now();
         im2col.forward_into(input.view(), out_im2col.view_mut(), par)?;
         ours_im2col.push(t0.elapsed().as_secs_f64() * 1e3);
         if let Some(p) = ort.as_mut() {
+            settle();
             let (wall, cpu) = p.run_once()?;
             theirs.push(wall);
             theirs_cpu.push(cpu);
@@ -169,6 +172,13 @@ pub fn run(args: Args) -> Result<()> {
         std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// A pause before each timed run: the previous run's worker threads (ORT's spin after a run by
+/// default, rayon's briefly) would otherwise still hold cores while the next one starts. Without
+/// it our 2-thread run at 640×480 read 204 ms before the first ORT run and 223-250 ms after.
+fn settle() {
+    std::thread::sleep(std::time::Duration::from_millis(200));
 }
 
 /// `max |a − b| / max |b|`.
