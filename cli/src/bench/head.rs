@@ -26,12 +26,10 @@ pub struct Args {
     /// Seed of the weights and inputs.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Append the results as a section to this Markdown file.
-    #[arg(long, default_value = "docs/benchmarks.md")]
-    append: PathBuf,
-    /// Do not write the Markdown section.
-    #[arg(long)]
-    no_append: bool,
+    /// Also append the results as a section to this Markdown file (`scripts/benchmarks.sh`
+    /// collects them so).
+    #[arg(long, value_name = "FILE.md")]
+    append: Option<PathBuf>,
     /// Time a trained model directory's head instead: its config and weights, Fc from its trunk
     /// on a synthetic scene, Fs from a sketch, at its input size and at twice that size.
     #[arg(long)]
@@ -231,7 +229,7 @@ pub fn run(args: Args) -> Result<()> {
     ));
     println!("{table}");
 
-    if !args.no_append {
+    if let Some(append) = &args.append {
         let threads = if args.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get())
         } else {
@@ -262,17 +260,17 @@ pub fn run(args: Args) -> Result<()> {
             if threads == 1 { "" } else { "s" },
             args.runs
         );
-        if let Some(dir) = args.append.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if let Some(dir) = append.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
         let mut file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
-            .open(&args.append)
-            .with_context(|| format!("opening {}", args.append.display()))?;
+            .open(append)
+            .with_context(|| format!("opening {}", append.display()))?;
         file.write_all(section.as_bytes())
-            .with_context(|| format!("appending to {}", args.append.display()))?;
-        eprintln!("appended to {}", args.append.display());
+            .with_context(|| format!("appending to {}", append.display()))?;
+        eprintln!("appended to {}", append.display());
     }
     Ok(())
 }
