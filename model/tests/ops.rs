@@ -448,3 +448,35 @@ fn linear_matches_reference_and_folds_bn() {
     assert!(e.to_string().contains("input columns"), "{e}");
     assert!(Linear::new(3, 2, &[0.0; 5], None, None).is_err());
 }
+
+/// Winograd's scratch is per call (taken from the thread, put back after): many convolutions at
+/// once on one rayon pool, each itself on two threads, give the one-thread result bit for bit.
+#[test]
+fn winograd_convolutions_run_at_once_on_one_pool() {
+    use rayon::prelude::*;
+    let p = Conv2dParams::new(16, 24, 3).padding(1);
+    let mut r = rng(50);
+    let weight = uniform(&mut r, p.weight_len());
+    let conv = Conv2d::new(p, &weight, None, None).unwrap();
+    assert_eq!(conv.algo(), ConvAlgo::Winograd);
+    let input = random_tensor(&mut r, Nhwc::new(1, 120, 100, 16));
+    let os = conv.output_shape(input.shape()).unwrap();
+    let mut want = Tensor::zeros(os);
+    conv.forward(
+        input.view(),
+        want.view_mut(),
+        Epilogue::NONE,
+        par_threads(1),
+    )
+    .unwrap();
+    let got: Vec<Tensor> = (0..200)
+        .into_par_iter()
+        .map(|_| {
+            let mut out = Tensor::zeros(os);
+            conv.forward(input.view(), out.view_mut(), Epilogue::NONE, par_threads(2))
+                .unwrap();
+            out
+        })
+        .collect();
+    assert!(got.iter().all(|g| g.data() == want.data()));
+}

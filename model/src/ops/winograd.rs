@@ -5,6 +5,8 @@
 //! apart. The input transform reads NHWC rows in place (zeros outside the image); the output
 //! transform adds the bias, the residual and the ReLU as it writes.
 
+use std::cell::RefCell;
+
 use faer::mat::{MatMut, MatRef};
 use faer::{Accum, Par};
 
@@ -114,7 +116,7 @@ struct Scratch {
 
 thread_local! {
     // On the calling thread: the workers of a forward pass write into it through pointers.
-    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
 /// Tiles per block: `V` of about 8 MiB (each GEMM reads one 36th of it), and long GEMMs (at
@@ -152,8 +154,11 @@ pub(crate) fn forward(
         out: SyncPtr(output.as_mut_ptr()),
         out_len: output.len(),
     };
-    SCRATCH.with(|s| {
-        let s = &mut *s.borrow_mut();
+    // Taken out of the thread's slot for the call, not borrowed: while this thread waits for the
+    // phases below, rayon may run another convolution on it, which then makes its own.
+    let mut scratch = SCRATCH.with(RefCell::take);
+    {
+        let s = &mut scratch;
         s.v.resize(36 * block * c_n, 0.0);
         s.m.resize(36 * block * o_n, 0.0);
         let (v, m) = (SyncPtr(s.v.as_mut_ptr()), SyncPtr(s.m.as_mut_ptr()));
@@ -188,7 +193,8 @@ pub(crate) fn forward(
                 crate::vectorised!(output_transform(&tiling, mref, t0, len, a..b, o_n, &epi));
             });
         }
-    });
+    }
+    SCRATCH.with(|slot| slot.replace(scratch));
 }
 
 /// What the output transform adds, and where it writes: blocks write through a shared pointer
