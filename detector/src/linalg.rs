@@ -31,7 +31,8 @@ pub fn matmul_nt(
 
 /// `dst (+)= lhs · rhs` with the output's columns split into `parts` sequential GEMMs on rayon:
 /// each reads its own share of the weights once. On 2 cores the head's 300 × 6272 × 512 layer
-/// runs in 12.7 ms this way against 16.1 ms with faer's own split.
+/// runs as fast as with faer's own split (`cargo run --release -p sketchgrasp-detector --example
+/// head_gemm`: 11.4 ms both).
 fn by_columns(
     dst: MatMut<'_, f32>,
     beta: Accum,
