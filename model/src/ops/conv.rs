@@ -334,8 +334,8 @@ pub enum ConvAlgo {
     Gemm1x1,
     /// Anything else: im2col patch per row block, then one GEMM.
     Im2col,
-    /// 3×3, stride 1 (any dilation and padding), enough channels and pixels: Winograd
-    /// F(4×4, 3×3), see [`super::winograd`].
+    /// 3×3, stride 1 (any padding, the same dilation both ways), 16+ channels in and out:
+    /// Winograd F(4×4, 3×3), see [`super::winograd`].
     Winograd,
 }
 
@@ -343,7 +343,7 @@ impl ConvAlgo {
     /// The algorithm for these parameters, by rule: Winograd needs a 3×3 stride-1 kernel and
     /// pays for its transforms from 16 channels in and out.
     pub fn choose(p: &Conv2dParams) -> Self {
-        if p.kernel == [1, 1] && p.stride == [1, 1] && p.padding == [0, 0] {
+        if Self::gemm1x1_fits(p) {
             return ConvAlgo::Gemm1x1;
         }
         if Self::winograd_fits(p) && p.in_channels >= 16 && p.out_channels >= 16 {
@@ -351,6 +351,10 @@ impl ConvAlgo {
         } else {
             ConvAlgo::Im2col
         }
+    }
+
+    fn gemm1x1_fits(p: &Conv2dParams) -> bool {
+        p.kernel == [1, 1] && p.stride == [1, 1] && p.padding == [0, 0]
     }
 
     fn winograd_fits(p: &Conv2dParams) -> bool {
@@ -431,7 +435,7 @@ impl Conv2d {
     pub fn with_algo(mut self, algo: ConvAlgo) -> Result<Self, ShapeError> {
         let p = &self.params;
         let fits = match algo {
-            ConvAlgo::Gemm1x1 => p.kernel == [1, 1] && p.stride == [1, 1] && p.padding == [0, 0],
+            ConvAlgo::Gemm1x1 => ConvAlgo::gemm1x1_fits(p),
             ConvAlgo::Im2col => true,
             ConvAlgo::Winograd => ConvAlgo::winograd_fits(p),
         };
