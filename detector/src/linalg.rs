@@ -26,34 +26,7 @@ pub fn matmul_nt(
     let lhs = MatRef::from_row_major_slice(&x[..m * k], m, k);
     let rhs = MatRef::from_row_major_slice(w, n, k).transpose();
     let beta = if acc { Accum::Add } else { Accum::Replace };
-    by_columns(dst, beta, lhs, rhs, par.degree());
-}
-
-/// `dst (+)= lhs · rhs` with the output's columns split into `parts` sequential GEMMs on rayon:
-/// each reads its own share of the weights once. On 2 cores the head's 300 × 6272 × 512 layer
-/// runs as fast as with faer's own split (`cargo run --release -p sketchgrasp-detector --example
-/// head_gemm`: 11.4 ms both).
-fn by_columns(
-    dst: MatMut<'_, f32>,
-    beta: Accum,
-    lhs: MatRef<'_, f32>,
-    rhs: MatRef<'_, f32>,
-    parts: usize,
-) {
-    let n = dst.ncols();
-    // Below 32 columns a part the split costs more than it gains.
-    if parts <= 1 || n < 64 {
-        faer::linalg::matmul::matmul(dst, beta, lhs, rhs, 1.0f32, Par::Seq);
-        return;
-    }
-    let half = parts / 2;
-    let cols = (n * half / parts).div_ceil(8) * 8;
-    let (a, b) = dst.split_at_col_mut(cols.min(n));
-    let (ra, rb) = rhs.split_at_col(cols.min(n));
-    rayon::join(
-        || by_columns(a, beta, lhs, ra, half),
-        || by_columns(b, beta, lhs, rb, parts - half),
-    );
+    faer::linalg::matmul::matmul(dst, beta, lhs, rhs, 1.0f32, par);
 }
 
 /// `a (m×k) · b (k×n)`, both row-major.
@@ -184,7 +157,7 @@ pub(crate) mod tests {
             (17, 33, 15),
             (64, 129, 31),
             (3, 0, 4),
-            (7, 40, 100), // split by columns: 56 and 44
+            (7, 40, 100), // threads split the 100 columns
             (9, 20, 257),
         ] {
             let x = random_vec(&mut rng, m * k);
