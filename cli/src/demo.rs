@@ -133,6 +133,7 @@ fn run_service(name: &str, args: &[String]) -> anyhow::Result<()> {
         "recorder" => sketchgrasp_recorder::run(&sketchgrasp_recorder::Args::try_parse_from(argv)?)
             .map(|_| ()),
         "station" => sketchgrasp_station::run(sketchgrasp_station::Args::try_parse_from(argv)?),
+        "bridge" => sketchgrasp_bridge::run(sketchgrasp_bridge::Args::try_parse_from(argv)?),
         other => bail!("unknown service {other:?}"),
     }
 }

@@ -18,6 +18,10 @@ pub struct Args {
     /// Only validate the graph and print the start plan; start nothing.
     #[arg(long)]
     check: bool,
+    /// Start this host's part of a graph whose nodes name hosts (`host = "a"`): its nodes and the
+    /// bridge that carries the topics crossing to the other hosts over Zenoh.
+    #[arg(long)]
+    host: Option<String>,
     /// iceoryx2 prefix for this run, overriding the file's `[graph] prefix`.
     #[arg(long)]
     prefix: Option<String>,
@@ -29,7 +33,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let plan = Plan::from_file(&args.file)?;
+    let plan = Plan::from_file_for_host(&args.file, args.host.as_deref())?;
     if args.check {
         print_plan(&plan, args.prefix.as_deref());
         return Ok(());

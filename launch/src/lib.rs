@@ -84,7 +84,9 @@
 //! ```
 
 pub mod error;
+pub mod hosts;
 mod locate;
+pub mod netns;
 pub mod plan;
 mod process;
 pub mod run;

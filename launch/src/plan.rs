@@ -162,16 +162,34 @@ pub struct Plan {
 impl Plan {
     /// Reads and validates a graph file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Plan, PlanError> {
+        Plan::from_file_for_host(path, None)
+    }
+
+    /// Reads and validates a graph file; with `host`, that host's part of a graph split across
+    /// machines (see [`crate::hosts`]).
+    pub fn from_file_for_host(
+        path: impl AsRef<Path>,
+        host: Option<&str>,
+    ) -> Result<Plan, PlanError> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|cause| PlanError::Read {
             path: path.to_path_buf(),
             cause,
         })?;
-        Plan::parse(&text, &PlanContext::for_file(path))
+        Plan::parse_for_host(&text, &PlanContext::for_file(path), host)
     }
 
     /// Parses and validates graph-file text.
     pub fn parse(text: &str, ctx: &PlanContext) -> Result<Plan, PlanError> {
+        Plan::parse_for_host(text, ctx, None)
+    }
+
+    /// Parses and validates graph-file text; with `host`, that host's part.
+    pub fn parse_for_host(
+        text: &str,
+        ctx: &PlanContext,
+        host: Option<&str>,
+    ) -> Result<Plan, PlanError> {
         let locator = Locator::new(text);
         let invalid = |errors| PlanError::Invalid {
             origin: ctx.origin.clone(),
@@ -180,6 +198,22 @@ impl Plan {
         let file: GraphFile = match toml::from_str(text) {
             Ok(file) => file,
             Err(err) => return Err(invalid(vec![serde_error(&locator, &err)])),
+        };
+        let file = match host {
+            Some(h) => crate::hosts::part_for_host(file, h).map_err(invalid)?,
+            None if !crate::hosts::hosts_of(&file).is_empty() => {
+                let hosts: Vec<String> = crate::hosts::hosts_of(&file).into_iter().collect();
+                return Err(invalid(vec![ValidationError {
+                    node: None,
+                    field: "host".into(),
+                    location: None,
+                    problem: Problem::Invalid(format!(
+                        "this graph places its nodes on hosts {}: start one host's part with --host NAME",
+                        hosts.join(", ")
+                    )),
+                }]));
+            }
+            None => file,
         };
         let mut v = Validator {
             locator: &locator,

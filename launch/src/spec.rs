@@ -17,6 +17,33 @@ pub struct GraphFile {
     /// The `[[node]]` array, in file order.
     #[serde(default, rename = "node")]
     pub nodes: Vec<NodeSpec>,
+    /// The `[hosts.NAME]` tables: where each host's bridge listens and connects (a graph whose
+    /// nodes name a `host`; see [`crate::hosts`]).
+    #[serde(default)]
+    pub hosts: BTreeMap<String, HostSpec>,
+    /// The `[bridge]` table: how to start the cross-host bridge.
+    pub bridge: Option<BridgeSpec>,
+}
+
+/// One `[hosts.NAME]` table: the Zenoh endpoints of that host's bridge.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostSpec {
+    /// Endpoints this host's bridge listens on (`tcp/10.0.0.1:7447`).
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Endpoints of other hosts' bridges that this one dials.
+    #[serde(default)]
+    pub connect: Vec<String>,
+}
+
+/// The `[bridge]` table: the command that starts a bridge; the launcher appends its flags.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeSpec {
+    pub executable: String,
+    #[serde(default)]
+    pub args: Vec<String>,
 }
 
 /// The `[graph]` table: settings that apply to every node.
@@ -46,6 +73,8 @@ pub struct GraphSpec {
 #[serde(deny_unknown_fields)]
 pub struct NodeSpec {
     pub name: String,
+    /// The host this node runs on, in a graph split across machines (`[hosts.NAME]`).
+    pub host: Option<String>,
     pub executable: String,
     #[serde(default)]
     pub args: Vec<String>,

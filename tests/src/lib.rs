@@ -306,6 +306,33 @@ pub fn pipeline_graph_with(
     out
 }
 
+/// The pipeline graph `graph` split across two hosts as the two-host demo splits it: camera and
+/// image encoder on host `a` (its bridge listening on `addr_a`), the rest on `b` (dialling
+/// it); the bridge is `node bridge`.
+pub fn split_across_hosts(graph: &str, node: &str, addr_a: &str) -> String {
+    let mut out = String::new();
+    let mut in_node = false;
+    for line in graph.lines() {
+        out += line;
+        out.push('\n');
+        in_node |= line == "[[node]]";
+        if in_node {
+            if let Some(name) = line.strip_prefix("name = ") {
+                let host = match name.trim_matches('"') {
+                    "camera" | "image-encoder" => "a",
+                    _ => "b",
+                };
+                out += &format!("host = \"{host}\"\n");
+            }
+        }
+    }
+    out += &format!(
+        "\n[bridge]\nexecutable = {}\nargs = [\"bridge\"]\n\n[hosts.a]\nlisten = [\"tcp/{addr_a}:7447\"]\n\n[hosts.b]\nconnect = [\"tcp/{addr_a}:7447\"]\n",
+        quote(node)
+    );
+    out
+}
+
 /// Writes [`pipeline_graph_with`] as `DIR/graph.toml` and runs the launcher on it.
 pub fn launch_pipeline(
     net: &Net,
@@ -338,9 +365,14 @@ pub struct Launched {
 
 impl Launched {
     pub fn start(node: &str, graph_file: &Path) -> Self {
-        let mut child = Command::new(node)
-            .arg("launch")
-            .arg(graph_file)
+        let mut command = Command::new(node);
+        command.arg("launch").arg(graph_file);
+        Self::spawn(command)
+    }
+
+    /// The launcher as `command` runs it (e.g. inside a network namespace).
+    pub fn spawn(mut command: Command) -> Self {
+        let mut child = command
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

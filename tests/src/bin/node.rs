@@ -20,6 +20,7 @@ fn main() -> std::process::ExitCode {
         "image-encoder" => parse_and_run(&argv, sketchgrasp_image_encoder::run),
         "grasp-detector" => parse_and_run(&argv, sketchgrasp_grasp_detector::run),
         "grasp-executor" => parse_and_run(&argv, sketchgrasp_grasp_executor::run),
+        "bridge" => parse_and_run(&argv, sketchgrasp_bridge::run),
         other => Err(anyhow::anyhow!("unknown service {other:?}")),
     };
     match result {
@@ -44,11 +45,15 @@ fn parse_and_run<A: Parser>(
 /// Runs a graph until SIGINT/SIGTERM (or it ends), printing lifecycle events and node output.
 fn launch(args: &[String]) -> std::process::ExitCode {
     use sketchgrasp_launch::{shutdown_on_termination_signals, LaunchOptions, Launcher, Plan};
-    let [file] = args else {
-        eprintln!("usage: sketchgrasp-e2e-node launch FILE.toml");
-        return std::process::ExitCode::FAILURE;
+    let (file, host) = match args {
+        [file] => (file, None),
+        [file, flag, host] if flag == "--host" => (file, Some(host.as_str())),
+        _ => {
+            eprintln!("usage: sketchgrasp-e2e-node launch FILE.toml [--host NAME]");
+            return std::process::ExitCode::FAILURE;
+        }
     };
-    let graph = match Plan::from_file(file)
+    let graph = match Plan::from_file_for_host(file, host)
         .map_err(anyhow::Error::from)
         .and_then(|plan| Ok(Launcher::start_with(plan, LaunchOptions::default())?))
     {

@@ -1,0 +1,379 @@
+//! A graph split across machines: each node names its `host`, each host has a `[hosts.NAME]`
+//! table with its bridge's Zenoh endpoints, and `sketchgrasp launch FILE --host NAME` starts one
+//! host's part. That part is an ordinary graph: this host's nodes, plus a `bridge` node that
+//! carries the topics crossing to and from the other hosts; topics that stay on the host stay in
+//! its shared memory.
+//!
+//! ```toml
+//! [hosts.a]
+//! listen = ["tcp/10.0.0.1:7447"]
+//! [hosts.b]
+//! connect = ["tcp/10.0.0.1:7447"]
+//!
+//! [[node]]
+//! name = "camera"
+//! host = "a"
+//! # ...
+//! ```
+//!
+//! In a host's part, `after` entries naming another host's nodes become `after = ["bridge"]`:
+//! the bridge is ready once every peer host answers, and a peer's bridge starts only after that
+//! host's own nodes are ready.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use crate::error::{Problem, ValidationError};
+use crate::spec::{GraphFile, NodeSpec, ReadySpec, RestartPolicy};
+
+/// The name of the node a host's part adds.
+pub const BRIDGE_NODE: &str = "bridge";
+/// What the bridge prints once every peer answers.
+pub const BRIDGE_READY: &str = "bridge ready";
+
+fn error(node: Option<&str>, field: &str, problem: String) -> ValidationError {
+    ValidationError {
+        node: node.map(str::to_string),
+        field: field.to_string(),
+        location: None,
+        problem: Problem::Invalid(problem),
+    }
+}
+
+/// The hosts the file's nodes name, sorted.
+pub fn hosts_of(file: &GraphFile) -> BTreeSet<String> {
+    file.nodes.iter().filter_map(|n| n.host.clone()).collect()
+}
+
+/// The topics that leave `host`, and those that come to it with the host that publishes each.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Crossing {
+    pub outs: BTreeSet<String>,
+    pub ins: BTreeMap<String, String>,
+    pub peers: BTreeSet<String>,
+}
+
+/// Which topics cross into and out of `host`.
+pub fn crossing(file: &GraphFile, host: &str) -> Crossing {
+    let publisher: BTreeMap<&str, &str> = file
+        .nodes
+        .iter()
+        .flat_map(|n| {
+            let h = n.host.as_deref().unwrap_or_default();
+            n.outputs.iter().map(move |t| (t.as_str(), h))
+        })
+        .collect();
+    let mut c = Crossing::default();
+    for n in &file.nodes {
+        let h = n.host.as_deref().unwrap_or_default();
+        for t in &n.inputs {
+            let Some(&from) = publisher.get(t.as_str()) else {
+                continue;
+            };
+            if h == host && from != host {
+                c.ins.insert(t.clone(), from.to_string());
+                c.peers.insert(from.to_string());
+            } else if from == host && h != host {
+                c.outs.insert(t.clone());
+                c.peers.insert(h.to_string());
+            }
+        }
+    }
+    c
+}
+
+/// `host`'s part of a graph that places nodes on hosts, as a graph of its own.
+pub fn part_for_host(mut file: GraphFile, host: &str) -> Result<GraphFile, Vec<ValidationError>> {
+    let mut errors = Vec::new();
+    let hosts = hosts_of(&file);
+    if hosts.is_empty() {
+        return Err(vec![error(
+            None,
+            "host",
+            format!("--host {host}: no node of this graph names a host"),
+        )]);
+    }
+    if !hosts.contains(host) {
+        errors.push(error(
+            None,
+            "host",
+            format!(
+                "--host {host}: the graph's hosts are {}",
+                hosts.iter().cloned().collect::<Vec<_>>().join(", ")
+            ),
+        ));
+    }
+    for n in &file.nodes {
+        match &n.host {
+            None => errors.push(error(
+                Some(&n.name),
+                "host",
+                "every node needs a host once one names a host".into(),
+            )),
+            Some(h) if !file.hosts.contains_key(h) => errors.push(error(
+                Some(&n.name),
+                "host",
+                format!(
+                    "host {h:?} has no [hosts.{h}] table (its bridge's listen / connect endpoints)"
+                ),
+            )),
+            Some(_) => {}
+        }
+        if n.name == BRIDGE_NODE {
+            errors.push(error(
+                Some(&n.name),
+                "name",
+                format!("{BRIDGE_NODE:?} is the name of the node each host's part adds"),
+            ));
+        }
+    }
+    let mut publishers: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
+    for n in &file.nodes {
+        for t in &n.outputs {
+            publishers
+                .entry(t)
+                .or_default()
+                .insert(n.host.as_deref().unwrap_or_default());
+        }
+    }
+    for (t, on) in &publishers {
+        if on.len() > 1 {
+            let on: Vec<&str> = on.iter().copied().collect();
+            errors.push(error(
+                None,
+                "outputs",
+                format!(
+                    "topic {t} is published on hosts {}: one host per topic",
+                    on.join(" and ")
+                ),
+            ));
+        }
+    }
+    for (name, spec) in &file.hosts {
+        if spec.listen.is_empty() && spec.connect.is_empty() {
+            errors.push(error(
+                None,
+                &format!("hosts.{name}"),
+                "needs `listen` or `connect` endpoints".into(),
+            ));
+        }
+    }
+    if !errors.is_empty() {
+        return Err(errors);
+    }
+
+    let crossing = crossing(&file, host);
+    let local: BTreeSet<String> = file
+        .nodes
+        .iter()
+        .filter(|n| n.host.as_deref() == Some(host))
+        .map(|n| n.name.clone())
+        .collect();
+    let mut nodes: Vec<NodeSpec> = Vec::new();
+    let mut independent = Vec::new();
+    for mut n in std::mem::take(&mut file.nodes) {
+        if n.host.as_deref() != Some(host) {
+            continue;
+        }
+        let before = n.after.len();
+        n.after.retain(|a| local.contains(a));
+        if n.after.len() < before {
+            n.after.push(BRIDGE_NODE.into());
+        } else {
+            independent.push(n.name.clone());
+        }
+        nodes.push(n);
+    }
+    if !crossing.outs.is_empty() || !crossing.ins.is_empty() {
+        nodes.push(bridge_node(&file, host, &crossing, independent));
+    }
+    file.nodes = nodes;
+    Ok(file)
+}
+
+fn bridge_node(file: &GraphFile, host: &str, c: &Crossing, after: Vec<String>) -> NodeSpec {
+    let (executable, mut args) = match &file.bridge {
+        Some(b) => (b.executable.clone(), b.args.clone()),
+        None => (
+            "sketchgrasp".to_string(),
+            ["demo", "--service", "bridge", "--"]
+                .map(String::from)
+                .to_vec(),
+        ),
+    };
+    let graph = file.graph.name.clone().unwrap_or_else(|| "graph".into());
+    let spec = &file.hosts[host];
+    let mut flag = |name: &str, value: &str| {
+        args.push(format!("--{name}"));
+        args.push(value.to_string());
+    };
+    flag("prefix", "{prefix}");
+    flag("name", "{node}");
+    flag("graph", &graph);
+    flag("host", host);
+    for p in &c.peers {
+        flag("peer", p);
+    }
+    for e in &spec.listen {
+        flag("listen", e);
+    }
+    for e in &spec.connect {
+        flag("connect", e);
+    }
+    for t in &c.outs {
+        flag("out", t);
+    }
+    for (t, from) in &c.ins {
+        flag("in", &format!("{t}@{from}"));
+    }
+    // Placeholders are the template's: literal braces in endpoints would need escaping, and
+    // endpoints have none.
+    NodeSpec {
+        name: BRIDGE_NODE.into(),
+        host: Some(host.into()),
+        executable,
+        args,
+        env: BTreeMap::new(),
+        cwd: None,
+        restart: Some(RestartPolicy::OnFailure),
+        restart_delay_s: Some(0.2),
+        restart_backoff: Some(1.0),
+        restart_max_delay_s: None,
+        max_restarts: Some(20),
+        restart_window_s: Some(60.0),
+        required: false,
+        after,
+        inputs: c.outs.iter().cloned().collect(),
+        outputs: c.ins.keys().cloned().collect(),
+        ready: Some(ReadySpec {
+            log_line: Some(BRIDGE_READY.into()),
+            // The other host may be started much later.
+            timeout_s: Some(3600.0),
+            ..ReadySpec::default()
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO: &str = r#"
+[graph]
+name = "demo"
+[hosts.a]
+listen = ["tcp/10.0.0.1:7447"]
+[hosts.b]
+connect = ["tcp/10.0.0.1:7447"]
+
+[[node]]
+name = "camera"
+host = "a"
+executable = "sketchgrasp"
+inputs = ["sketch/query"]
+outputs = ["camera/frame"]
+
+[[node]]
+name = "image-encoder"
+host = "a"
+executable = "sketchgrasp"
+inputs = ["camera/frame"]
+outputs = ["image/features"]
+
+[[node]]
+name = "detector"
+host = "b"
+executable = "sketchgrasp"
+inputs = ["image/features", "sketch/query"]
+outputs = ["grasp/outcome"]
+
+[[node]]
+name = "source"
+host = "b"
+executable = "sketchgrasp"
+after = ["camera", "detector"]
+inputs = ["grasp/outcome"]
+outputs = ["sketch/query"]
+"#;
+
+    fn file(text: &str) -> GraphFile {
+        toml::from_str(text).unwrap()
+    }
+
+    fn arg_after<'a>(n: &'a NodeSpec, flag: &str) -> Vec<&'a str> {
+        n.args
+            .windows(2)
+            .filter(|w| w[0] == flag)
+            .map(|w| w[1].as_str())
+            .collect()
+    }
+
+    #[test]
+    fn each_host_gets_its_nodes_and_a_bridge_for_what_crosses() {
+        let a = part_for_host(file(TWO), "a").unwrap();
+        let names: Vec<&str> = a.nodes.iter().map(|n| n.name.as_str()).collect();
+        assert_eq!(names, ["camera", "image-encoder", "bridge"]);
+        let bridge = &a.nodes[2];
+        assert_eq!(arg_after(bridge, "--out"), ["image/features"]);
+        assert_eq!(arg_after(bridge, "--in"), ["sketch/query@b"]);
+        assert_eq!(arg_after(bridge, "--listen"), ["tcp/10.0.0.1:7447"]);
+        assert_eq!(arg_after(bridge, "--peer"), ["b"]);
+        assert_eq!(bridge.after, ["camera", "image-encoder"]);
+        // camera/frame stays on host a: not bridged.
+        assert_eq!(bridge.inputs, ["image/features"]);
+        assert_eq!(bridge.outputs, ["sketch/query"]);
+
+        let b = part_for_host(file(TWO), "b").unwrap();
+        let source = b.nodes.iter().find(|n| n.name == "source").unwrap();
+        assert_eq!(source.after, ["detector", "bridge"]);
+        let bridge = b.nodes.iter().find(|n| n.name == "bridge").unwrap();
+        assert_eq!(arg_after(bridge, "--in"), ["image/features@a"]);
+        assert_eq!(arg_after(bridge, "--out"), ["sketch/query"]);
+        assert_eq!(arg_after(bridge, "--connect"), ["tcp/10.0.0.1:7447"]);
+        assert_eq!(bridge.after, ["detector"]);
+    }
+
+    #[test]
+    fn mistakes_are_named() {
+        let e = part_for_host(file(TWO), "c").unwrap_err();
+        assert!(e[0].problem.to_string().contains("hosts are a, b"), "{e:?}");
+
+        let e = part_for_host(
+            file(&TWO.replace(
+                "host = \"b\"\nexecutable = \"sketchgrasp\"\nafter",
+                "executable = \"sketchgrasp\"\nafter",
+            )),
+            "a",
+        )
+        .unwrap_err();
+        assert_eq!(e[0].node.as_deref(), Some("source"));
+
+        let e = part_for_host(
+            file(&TWO.replace("[hosts.b]\nconnect = [\"tcp/10.0.0.1:7447\"]", "")),
+            "a",
+        )
+        .unwrap_err();
+        assert!(
+            e.iter()
+                .any(|e| e.problem.to_string().contains("no [hosts.b] table")),
+            "{e:?}"
+        );
+
+        let twice = TWO.replace(
+            "outputs = [\"grasp/outcome\"]",
+            "outputs = [\"grasp/outcome\", \"camera/frame\"]",
+        );
+        let e = part_for_host(file(&twice), "a").unwrap_err();
+        assert!(
+            e.iter()
+                .any(|e| e.problem.to_string().contains("published on hosts a and b")),
+            "{e:?}"
+        );
+
+        let plain = "[[node]]\nname = \"x\"\nexecutable = \"sh\"\n";
+        let e = part_for_host(file(plain), "a").unwrap_err();
+        assert!(e[0]
+            .problem
+            .to_string()
+            .contains("no node of this graph names a host"));
+    }
+}

@@ -1,0 +1,3 @@
+fn main() -> std::process::ExitCode {
+    sketchgrasp_service_runtime::service_main("bridge", sketchgrasp_bridge::run)
+}

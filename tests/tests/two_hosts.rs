@@ -1,0 +1,244 @@
+//! The pipeline split across two hosts: two network namespaces joined by a veth pair, camera and
+//! image encoder launched in one (`launch FILE --host a`), the sketch source, sketch encoder,
+//! detector and executor in the other (`--host b`), each host with its own iceoryx2 prefix, the
+//! topics that cross (camera/frame, image/features one way, sketch/query the other) through each
+//! host's bridge over Zenoh on TCP. Needs root (`ip netns`); CI runs as root, elsewhere the tests
+//! say they were skipped.
+//!
+//! The outcomes of the split run equal the one-host run's, frame by frame (same seed, lock-step).
+//! With the link cut for 2 s mid-run, host b's bridge logs the loss and the return, and outcomes
+//! flow again within 1 s of the link being back.
+
+use std::cell::Cell;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use sketchgrasp_e2e::{pipeline_graph_with, split_across_hosts, Launched, Net, Scratch};
+use sketchgrasp_ipc_types::{names, GraspOutcome};
+use sketchgrasp_launch::netns::{is_root, Side, TwoHosts};
+use sketchgrasp_service_runtime::{Flow, Input, Runtime, Wake};
+
+const NODE: &str = env!("CARGO_BIN_EXE_sketchgrasp-e2e-node");
+const WATCHDOG: Duration = Duration::from_secs(120);
+const FRAMES: u64 = 8;
+
+/// What a frame's outcome says, without its timing.
+type Outcome = (u32, u32, [u32; 5], String);
+
+fn key(o: &GraspOutcome) -> Outcome {
+    let g = o.grasp;
+    (
+        o.status,
+        o.has_grasp,
+        [g.x, g.y, g.w, g.h, g.theta_deg].map(f32::to_bits),
+        o.grasped_category.as_str().to_string(),
+    )
+}
+
+fn source_args(frame_timeout_ms: u64) -> Vec<String> {
+    [
+        "--sketch",
+        "builtin:banana",
+        "--sketch",
+        "builtin:cup",
+        "--every",
+        "4",
+        "--lockstep",
+        "--frames",
+        &FRAMES.to_string(),
+        "--frame-timeout-ms",
+        &frame_timeout_ms.to_string(),
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+fn graph(prefix: &str, frame_timeout_ms: u64) -> String {
+    pipeline_graph_with(
+        &Net::tiny(),
+        NODE,
+        prefix,
+        &source_args(frame_timeout_ms),
+        true,
+        false,
+    )
+}
+
+/// Outcomes by frame as they arrive on `prefix`, each with the time it was seen, until `done`.
+fn collect(
+    rt: &Runtime,
+    outcomes: &Input<GraspOutcome>,
+    mut on_tick: impl FnMut(&BTreeMap<u64, (Instant, Outcome)>),
+    done: impl Fn(&BTreeMap<u64, (Instant, Outcome)>) -> bool,
+) -> BTreeMap<u64, (Instant, Outcome)> {
+    let mut seen = BTreeMap::new();
+    let deadline = Instant::now() + WATCHDOG;
+    while !done(&seen) {
+        assert!(
+            Instant::now() < deadline,
+            "watchdog: outcomes so far {seen:?}"
+        );
+        rt.run(
+            &[outcomes.wait_with_deadline(Duration::from_millis(20))],
+            None,
+            |w| {
+                if let Wake::Input(_) = w {
+                    while let Ok(Some(s)) = outcomes.subscriber.receive() {
+                        seen.entry(s.user_header().seq)
+                            .or_insert((Instant::now(), key(s.payload())));
+                    }
+                }
+                Flow::Stop
+            },
+        )
+        .unwrap();
+        on_tick(&seen);
+    }
+    seen
+}
+
+fn one_host(dir: &Path, tag: &str) -> BTreeMap<u64, Outcome> {
+    let prefix = format!("sg2h_{tag}1_{}_", std::process::id());
+    let rt = Runtime::new(&prefix, "test").unwrap();
+    let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
+    let file = dir.join("one.toml");
+    std::fs::write(&file, graph(&prefix, 5000)).unwrap();
+    let mut launched = Launched::start(NODE, &file);
+    let seen = collect(&rt, &outcomes, |_| {}, |s| s.len() as u64 >= FRAMES);
+    launched.interrupt(Duration::from_secs(30));
+    seen.into_iter().map(|(k, (_, o))| (k, o)).collect()
+}
+
+/// Host a's and host b's launchers, each in its namespace with its own prefix.
+struct Split {
+    hosts: TwoHosts,
+    a: Launched,
+    b: Launched,
+    prefix_b: String,
+}
+
+fn split(dir: &Path, tag: &str, frame_timeout_ms: u64) -> Split {
+    let hosts = TwoHosts::create(&format!("{tag}{}", std::process::id() % 10_000)).unwrap();
+    let start = |side: Side, host: &str| {
+        let prefix = format!("sg2h_{tag}{host}_{}_", std::process::id());
+        let text = split_across_hosts(&graph(&prefix, frame_timeout_ms), NODE, &hosts.addr_a);
+        let file = dir.join(format!("{host}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let mut command = hosts.command(side, NODE);
+        command.arg("launch").arg(&file).args(["--host", host]);
+        (Launched::spawn(command), prefix)
+    };
+    let (a, _) = start(Side::A, "a");
+    let (b, prefix_b) = start(Side::B, "b");
+    Split {
+        hosts,
+        a,
+        b,
+        prefix_b,
+    }
+}
+
+fn skipped() -> bool {
+    if !is_root() {
+        eprintln!("skipped: two hosts need network namespaces (ip netns): run as root");
+        return true;
+    }
+    false
+}
+
+#[test]
+fn split_across_two_hosts_the_outcomes_equal_the_one_host_run() {
+    if skipped() {
+        return;
+    }
+    let dir = Scratch::new("sg2h-eq");
+    let expected = one_host(&dir.0, "eq");
+    let mut s = split(&dir.0, "eq", 5000);
+    let rt = Runtime::new(&s.prefix_b, "test").unwrap();
+    let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
+    let seen = collect(&rt, &outcomes, |_| {}, |s| s.len() as u64 >= FRAMES);
+    let got: BTreeMap<u64, Outcome> = seen.into_iter().map(|(k, (_, o))| (k, o)).collect();
+    s.b.interrupt(Duration::from_secs(30));
+    s.a.interrupt(Duration::from_secs(30));
+    let hits = |m: &BTreeMap<u64, Outcome>| {
+        m.values()
+            .filter(|o| o.0 == sketchgrasp_ipc_types::outcome_status::HIT)
+            .count()
+    };
+    assert_eq!(got, expected);
+    assert_eq!(hits(&got), hits(&expected));
+    // The bridge on b found host a and measured the clocks' offset.
+    assert!(
+        s.b.log
+            .iter()
+            .any(|l| l.contains("bridge ready: host a answers, clock offset")),
+        "{:#?}",
+        s.b.log
+    );
+    drop(s.hosts);
+}
+
+#[test]
+fn the_link_cut_for_two_seconds_frames_flow_again_within_a_second() {
+    if skipped() {
+        return;
+    }
+    let dir = Scratch::new("sg2h-cut");
+    // A frame lost with the link is re-triggered after 500 ms.
+    let mut s = split(&dir.0, "cut", 500);
+    let rt = Runtime::new(&s.prefix_b, "test").unwrap();
+    let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
+    let restored: Cell<Option<Instant>> = Cell::new(None);
+    let cut: Cell<Option<Instant>> = Cell::new(None);
+    let seen = collect(
+        &rt,
+        &outcomes,
+        |seen| {
+            if cut.get().is_none() && seen.len() >= 3 {
+                s.hosts.set_link(false).unwrap();
+                cut.set(Some(Instant::now()));
+            }
+            if let (Some(c), None) = (cut.get(), restored.get()) {
+                if c.elapsed() >= Duration::from_secs(2) {
+                    s.hosts.set_link(true).unwrap();
+                    restored.set(Some(Instant::now()));
+                }
+            }
+        },
+        |seen| {
+            restored
+                .get()
+                .is_some_and(|r| seen.values().filter(|(t, _)| *t > r).count() >= 2)
+        },
+    );
+    let (cut, restored) = (cut.get().unwrap(), restored.get().unwrap());
+    let during = seen
+        .values()
+        .filter(|(t, _)| *t > cut + Duration::from_millis(100) && *t < restored)
+        .count();
+    let first_after = seen
+        .values()
+        .map(|(t, _)| *t)
+        .filter(|t| *t > restored)
+        .min()
+        .unwrap();
+    // Host b's bridge logs the return at its next health check.
+    s.b.wait_line(WATCHDOG, |l| l.contains("host a: answering again after"));
+    s.b.interrupt(Duration::from_secs(30));
+    s.a.interrupt(Duration::from_secs(30));
+    let back = first_after - restored;
+    eprintln!(
+        "link cut 2 s: {during} outcome(s) while cut, first outcome {back:?} after it was back"
+    );
+    assert_eq!(during, 0, "nothing can cross a cut link");
+    assert!(
+        back <= Duration::from_secs(1),
+        "first outcome {back:?} after the link was back"
+    );
+    let log = s.b.log.join("\n");
+    assert!(log.contains("host a: no answer for"), "{log}");
+    assert!(log.contains("host a: answering again after"), "{log}");
+    // Host b's stages kept running through the cut: no restart.
+    assert!(!log.contains("restarting"), "{log}");
+}
