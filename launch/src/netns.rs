@@ -120,6 +120,24 @@ impl TwoHosts {
         c
     }
 
+    /// [`TwoHosts::command`] with the program's CLOCK_MONOTONIC `offset_s` seconds ahead of this
+    /// machine's (a time namespace, `unshare --time --fork`), as another machine's clock would
+    /// be. The child is `unshare`, which ignores SIGINT and SIGTERM: spawn it in its own process
+    /// group and signal the group.
+    pub fn command_with_clock(
+        &self,
+        side: Side,
+        program: impl AsRef<std::ffi::OsStr>,
+        offset_s: u32,
+    ) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", self.ns(side), "unshare", "--time", "--fork"])
+            .arg(format!("--monotonic={offset_s}"))
+            .arg("--kill-child=SIGTERM")
+            .arg(program);
+        c
+    }
+
     /// Cuts (`false`) or restores (`true`) the link, as `ip link set dev … down|up` on host a's end.
     pub fn set_link(&self, up: bool) -> io::Result<()> {
         let state = if up { "up" } else { "down" };

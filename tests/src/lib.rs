@@ -361,6 +361,8 @@ pub struct Launched {
     pub lines: Receiver<String>,
     /// Every line consumed so far by the `wait_*` methods, for failure messages and checks.
     pub log: Vec<String>,
+    /// Signals go to the child's process group.
+    group: bool,
 }
 
 impl Launched {
@@ -371,7 +373,19 @@ impl Launched {
     }
 
     /// The launcher as `command` runs it (e.g. inside a network namespace).
-    pub fn spawn(mut command: Command) -> Self {
+    pub fn spawn(command: Command) -> Self {
+        Self::spawn_with(command, false)
+    }
+
+    /// [`Launched::spawn`] in a process group of its own, which [`Launched::interrupt`] signals
+    /// as a whole (for a launcher behind a wrapper that does not pass signals on).
+    pub fn spawn_group(mut command: Command) -> Self {
+        use std::os::unix::process::CommandExt;
+        command.process_group(0);
+        Self::spawn_with(command, true)
+    }
+
+    fn spawn_with(mut command: Command, group: bool) -> Self {
         let mut child = command
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -385,6 +399,7 @@ impl Launched {
             child: ChildGuard(Some(child)),
             lines,
             log: vec![],
+            group,
         }
     }
 
@@ -421,8 +436,13 @@ impl Launched {
     /// it takes longer than `timeout`.
     pub fn interrupt(&mut self, timeout: Duration) -> ExitStatus {
         let mut child = self.child.0.take().expect("running");
-        // SAFETY: kill(2) with a pid we spawned and have not waited on yet.
-        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+        let target = if self.group {
+            -(child.id() as i32)
+        } else {
+            child.id() as i32
+        };
+        // SAFETY: kill(2) with a pid (or the group) we spawned and have not waited on yet.
+        unsafe { libc::kill(target, libc::SIGINT) };
         let watchdog = Watchdog::arm(child.id(), timeout);
         let status = child.wait().expect("wait for the launcher");
         let killed = watchdog.disarm();

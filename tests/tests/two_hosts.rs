@@ -15,13 +15,16 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use sketchgrasp_e2e::{pipeline_graph_with, split_across_hosts, Launched, Net, Scratch};
-use sketchgrasp_ipc_types::{names, GraspOutcome};
+use sketchgrasp_ipc_types::{names, GraspOutcome, Header, Stage};
+use sketchgrasp_profile::latency::{end_to_end_ns, hop_gaps};
 use sketchgrasp_launch::netns::{is_root, Side, TwoHosts};
 use sketchgrasp_service_runtime::{Flow, Input, Runtime, Wake};
 
 const NODE: &str = env!("CARGO_BIN_EXE_sketchgrasp-e2e-node");
 const WATCHDOG: Duration = Duration::from_secs(120);
 const FRAMES: u64 = 8;
+/// How far host a's CLOCK_MONOTONIC is set ahead of host b's.
+const CLOCK_AHEAD_S: u32 = 1000;
 
 /// What a frame's outcome says, without its timing.
 type Outcome = (u32, u32, [u32; 5], String);
@@ -65,13 +68,16 @@ fn graph(prefix: &str, frame_timeout_ms: u64) -> String {
     )
 }
 
-/// Outcomes by frame as they arrive on `prefix`, each with the time it was seen, until `done`.
+/// Each frame's outcome, its header and when the test saw it.
+type Seen = BTreeMap<u64, (Instant, Outcome, Header)>;
+
+/// Outcomes by frame as they arrive on `prefix`, until `done`.
 fn collect(
     rt: &Runtime,
     outcomes: &Input<GraspOutcome>,
-    mut on_tick: impl FnMut(&BTreeMap<u64, (Instant, Outcome)>),
-    done: impl Fn(&BTreeMap<u64, (Instant, Outcome)>) -> bool,
-) -> BTreeMap<u64, (Instant, Outcome)> {
+    mut on_tick: impl FnMut(&Seen),
+    done: impl Fn(&Seen) -> bool,
+) -> Seen {
     let mut seen = BTreeMap::new();
     let deadline = Instant::now() + WATCHDOG;
     while !done(&seen) {
@@ -85,8 +91,11 @@ fn collect(
             |w| {
                 if let Wake::Input(_) = w {
                     while let Ok(Some(s)) = outcomes.subscriber.receive() {
-                        seen.entry(s.user_header().seq)
-                            .or_insert((Instant::now(), key(s.payload())));
+                        seen.entry(s.user_header().seq).or_insert((
+                            Instant::now(),
+                            key(s.payload()),
+                            *s.user_header(),
+                        ));
                     }
                 }
                 Flow::Stop
@@ -107,7 +116,7 @@ fn one_host(dir: &Path, tag: &str) -> BTreeMap<u64, Outcome> {
     let mut launched = Launched::start(NODE, &file);
     let seen = collect(&rt, &outcomes, |_| {}, |s| s.len() as u64 >= FRAMES);
     launched.interrupt(Duration::from_secs(30));
-    seen.into_iter().map(|(k, (_, o))| (k, o)).collect()
+    seen.into_iter().map(|(k, (_, o, _))| (k, o)).collect()
 }
 
 /// Host a's and host b's launchers, each in its namespace with its own prefix.
@@ -125,12 +134,21 @@ fn split(dir: &Path, tag: &str, frame_timeout_ms: u64) -> Split {
         let text = split_across_hosts(&graph(&prefix, frame_timeout_ms), NODE, &hosts.addr_a);
         let file = dir.join(format!("{host}.toml"));
         std::fs::write(&file, text).unwrap();
-        let mut command = hosts.command(side, NODE);
+        // Host a's clock runs CLOCK_AHEAD_S ahead, as another machine's would.
+        let mut command = match side {
+            Side::A => hosts.command_with_clock(side, NODE, CLOCK_AHEAD_S),
+            Side::B => hosts.command(side, NODE),
+        };
         command.arg("launch").arg(&file).args(["--host", host]);
-        (Launched::spawn(command), prefix)
+        let spawn = move || match side {
+            Side::A => Launched::spawn_group(command),
+            Side::B => Launched::spawn(command),
+        };
+        (spawn, prefix)
     };
     let (a, _) = start(Side::A, "a");
     let (b, prefix_b) = start(Side::B, "b");
+    let (a, b) = (a(), b());
     Split {
         hosts,
         a,
@@ -158,7 +176,7 @@ fn split_across_two_hosts_the_outcomes_equal_the_one_host_run() {
     let rt = Runtime::new(&s.prefix_b, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
     let seen = collect(&rt, &outcomes, |_| {}, |s| s.len() as u64 >= FRAMES);
-    let got: BTreeMap<u64, Outcome> = seen.into_iter().map(|(k, (_, o))| (k, o)).collect();
+    let got: BTreeMap<u64, Outcome> = seen.iter().map(|(k, (_, o, _))| (*k, o.clone())).collect();
     s.b.interrupt(Duration::from_secs(30));
     s.a.interrupt(Duration::from_secs(30));
     let hits = |m: &BTreeMap<u64, Outcome>| {
@@ -168,6 +186,18 @@ fn split_across_two_hosts_the_outcomes_equal_the_one_host_run() {
     };
     assert_eq!(got, expected);
     assert_eq!(hits(&got), hits(&expected));
+    // Host a's stamps arrive moved onto host b's clock: every stage and hop of every frame is
+    // short and in order, where the raw stamps would be 1000 s apart.
+    for (seq, (_, _, h)) in &seen {
+        let e2e = end_to_end_ns(h).unwrap_or(u64::MAX);
+        assert!(e2e < 60_000_000_000, "frame {seq}: end to end {e2e} ns");
+        for (hop, gap) in hop_gaps(h) {
+            assert!(gap < 10_000_000_000, "frame {seq}: hop {hop} {gap} ns");
+        }
+        let ie = h.stamp(Stage::ImageEncoder);
+        let det = h.stamp(Stage::GraspDetector);
+        assert!(ie.published_ns <= det.received_ns, "frame {seq}: {h:?}");
+    }
     // The bridge on b found host a and measured the clocks' offset.
     assert!(
         s.b.log
@@ -209,17 +239,17 @@ fn the_link_cut_for_two_seconds_frames_flow_again_within_a_second() {
         |seen| {
             restored
                 .get()
-                .is_some_and(|r| seen.values().filter(|(t, _)| *t > r).count() >= 2)
+                .is_some_and(|r| seen.values().filter(|(t, _, _)| *t > r).count() >= 2)
         },
     );
     let (cut, restored) = (cut.get().unwrap(), restored.get().unwrap());
     let during = seen
         .values()
-        .filter(|(t, _)| *t > cut + Duration::from_millis(100) && *t < restored)
+        .filter(|(t, _, _)| *t > cut + Duration::from_millis(100) && *t < restored)
         .count();
     let first_after = seen
         .values()
-        .map(|(t, _)| *t)
+        .map(|(t, _, _)| *t)
         .filter(|t| *t > restored)
         .min()
         .unwrap();
