@@ -28,7 +28,7 @@ use sketchgrasp_profile::latency;
 use sketchgrasp_recorder::replayer::{ReplayOptions, Replayer};
 use sketchgrasp_recording::reader::{Health, Recording};
 use sketchgrasp_recording::replay::{self, Item, Timed};
-use sketchgrasp_service_runtime::{Flow, ModelArgs, Runtime, Wake};
+use sketchgrasp_service_runtime::{Exit, Flow, Input, ModelArgs, Runtime, RuntimeError, Wake};
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct Args {
@@ -72,6 +72,11 @@ pub struct Args {
     /// Also record the run (frames, queries, detections, commands, outcomes) to this MCAP file.
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Split the graph across two hosts on this machine (root only): two network namespaces
+    /// joined by a veth pair, camera and image encoder on host a, the rest on host b, the
+    /// crossing topics over Zenoh; prints the cross-host hop, removes everything on exit.
+    #[arg(long)]
+    pub two_hosts: bool,
     /// Print the graph file for the service binaries (what `launch/demo.toml` holds) and exit.
     #[arg(long)]
     pub print_graph: bool,
@@ -548,8 +553,6 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
     let mut options = sketchgrasp_launch::LaunchOptions::quiet();
     options.print_output = !quiet;
     let graph = sketchgrasp_launch::Launcher::start_with(plan, options)?;
-    let mut results: BTreeMap<u64, FrameResult> = BTreeMap::new();
-    let mut failure = None;
     // Live, the sketch source waits for every node; a replay starts once all are ready.
     let started = match &feeder {
         Some(f) => graph
@@ -560,49 +563,13 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
             }),
         None => Ok(()),
     };
-    let exit = match &started {
-        Ok(()) => rt.run(
-            &[outcomes.wait_with_deadline(Duration::from_secs(args.timeout_s))],
+    let (results, failure, exit) = match &started {
+        Ok(()) => collect_outcomes(&rt, &outcomes, &expected, args.timeout_s),
+        Err(_) => (
+            BTreeMap::new(),
             None,
-            |wake| {
-                match wake {
-                    Wake::Input(_) => {
-                        while let Ok(Some(s)) = outcomes.subscriber.receive() {
-                            let h = *s.user_header();
-                            let o = s.payload();
-                            if !expected.contains(&h.seq) {
-                                continue;
-                            }
-                            results.entry(h.seq).or_insert(FrameResult {
-                                seq: h.seq,
-                                category: h.category.as_str().to_string(),
-                                grasp: (o.has_grasp == 1).then_some(o.grasp),
-                                hit: o.status == outcome_status::HIT,
-                                status: o.status,
-                                depth_source: o.depth_source,
-                                header: h,
-                            });
-                        }
-                    }
-                    Wake::Deadline(_) => {
-                        failure = Some(format!(
-                            "no outcome for {} s after {} of {} frames",
-                            args.timeout_s,
-                            results.len(),
-                            expected.len()
-                        ));
-                        return Flow::Stop;
-                    }
-                    _ => {}
-                }
-                if results.len() >= expected.len() {
-                    Flow::Stop
-                } else {
-                    Flow::Continue
-                }
-            },
+            Ok(sketchgrasp_service_runtime::Exit::Stopped),
         ),
-        Err(_) => Ok(sketchgrasp_service_runtime::Exit::Stopped),
     };
     let outcome = graph.shutdown();
     let replayed = feeder.map(Feeder::finish);
@@ -644,6 +611,63 @@ pub fn run_graph(args: &Args, quiet: bool) -> anyhow::Result<Vec<FrameResult>> {
     Ok(results)
 }
 
+/// Collects each expected frame's outcome, giving up when none comes for `timeout_s`: the
+/// results, why it gave up (if it did) and how the loop ended (SIGINT, or done).
+pub fn collect_outcomes(
+    rt: &Runtime,
+    outcomes: &Input<GraspOutcome>,
+    expected: &BTreeSet<u64>,
+    timeout_s: u64,
+) -> (
+    BTreeMap<u64, FrameResult>,
+    Option<String>,
+    Result<Exit, RuntimeError>,
+) {
+    let mut results: BTreeMap<u64, FrameResult> = BTreeMap::new();
+    let mut failure = None;
+    let exit = rt.run(
+        &[outcomes.wait_with_deadline(Duration::from_secs(timeout_s))],
+        None,
+        |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    while let Ok(Some(s)) = outcomes.subscriber.receive() {
+                        let h = *s.user_header();
+                        let o = s.payload();
+                        if !expected.contains(&h.seq) {
+                            continue;
+                        }
+                        results.entry(h.seq).or_insert(FrameResult {
+                            seq: h.seq,
+                            category: h.category.as_str().to_string(),
+                            grasp: (o.has_grasp == 1).then_some(o.grasp),
+                            hit: o.status == outcome_status::HIT,
+                            status: o.status,
+                            depth_source: o.depth_source,
+                            header: h,
+                        });
+                    }
+                }
+                Wake::Deadline(_) => {
+                    failure = Some(format!(
+                        "no outcome for {timeout_s} s after {} of {} frames",
+                        results.len(),
+                        expected.len()
+                    ));
+                    return Flow::Stop;
+                }
+                _ => {}
+            }
+            if results.len() >= expected.len() {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
+        },
+    );
+    (results, failure, exit)
+}
+
 /// The demo's latency table: p50/p90/p99/max in milliseconds per stage, then end to end.
 pub fn latency_table(results: &[FrameResult]) -> Vec<latency::Row> {
     latency::latency_table(results.iter().map(|r| &r.header))
@@ -659,7 +683,11 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         print!("{}", graph_toml(&args, None, &Launch::Binaries));
         return Ok(());
     }
-    let results = run_graph(&args, true)?;
+    let results = if args.two_hosts {
+        crate::two_hosts::run_graph(&args)?
+    } else {
+        run_graph(&args, true)?
+    };
     for r in &results {
         let grasp = match &r.grasp {
             Some(g) => format!(
@@ -679,6 +707,11 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     }
     let table = latency_table(&results);
     print!("\n{}", latency::format_table("stage (ms)", &table));
+    if args.two_hosts {
+        let hops = latency::hop_table(results.iter().map(|r| &r.header));
+        print!("\n{}", latency::format_table("hop (ms)", &hops));
+        println!("image/features crosses from host a to host b (Zenoh over TCP); camera/frame too (to the executor), sketch/query from b to a. Host a's stamps are on host b's clock (the bridge's offset above).");
+    }
     let hits = results.iter().filter(|r| r.hit).count();
     // Only synthetic frames have the ground truth the simulated robot judges by.
     let judged = results

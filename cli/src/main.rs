@@ -19,6 +19,7 @@ mod station;
 mod top;
 mod trace;
 mod train;
+mod two_hosts;
 mod world;
 
 use clap::{Parser, Subcommand};

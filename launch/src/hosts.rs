@@ -39,6 +39,40 @@ fn error(node: Option<&str>, field: &str, problem: String) -> ValidationError {
     }
 }
 
+/// Graph-file text with `host = "…"` added to every `[[node]]` (after its `name = "…"` line),
+/// the host chosen by node name; for graph files written by a program, one node per table.
+pub fn place_nodes(text: &str, host_of: impl Fn(&str) -> &'static str) -> String {
+    let mut out = String::with_capacity(text.len() + 256);
+    let mut in_node = false;
+    for line in text.lines() {
+        out += line;
+        out.push('\n');
+        let table = line.trim_start();
+        if table.starts_with('[') {
+            in_node = table == "[[node]]";
+        } else if in_node {
+            if let Some(name) = table.strip_prefix("name = ") {
+                out += &format!("host = \"{}\"\n", host_of(name.trim().trim_matches('"')));
+                in_node = false;
+            }
+        }
+    }
+    out
+}
+
+/// The `[bridge]` and `[hosts]` tables of two hosts on one link: `a` listens on
+/// `tcp/ADDR_A:PORT`, `b` dials it; the bridge is `executable args…`.
+pub fn two_host_tables(executable: &str, args: &[&str], addr_a: &str, port: u16) -> String {
+    let quote = |s: &str| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""));
+    let args: Vec<String> = args.iter().map(|a| quote(a)).collect();
+    let endpoint = quote(&format!("tcp/{addr_a}:{port}"));
+    format!(
+        "\n[bridge]\nexecutable = {}\nargs = [{}]\n\n[hosts.a]\nlisten = [{endpoint}]\n\n[hosts.b]\nconnect = [{endpoint}]\n",
+        quote(executable),
+        args.join(", ")
+    )
+}
+
 /// The hosts the file's nodes name, sorted.
 pub fn hosts_of(file: &GraphFile) -> BTreeSet<String> {
     file.nodes.iter().filter_map(|n| n.host.clone()).collect()
@@ -330,6 +364,25 @@ outputs = ["sketch/query"]
         assert_eq!(arg_after(bridge, "--out"), ["sketch/query"]);
         assert_eq!(arg_after(bridge, "--connect"), ["tcp/10.0.0.1:7447"]);
         assert_eq!(bridge.after, ["detector"]);
+    }
+
+    #[test]
+    fn placed_text_parses_with_every_node_on_its_host() {
+        let text = "[graph]\nname = \"g\"\n\n[[node]]\nname = \"camera\"\nexecutable = \"x\"\n\n[[node]]\nname = \"det\"\nexecutable = \"x\"\n";
+        let placed = place_nodes(text, |n| if n == "camera" { "a" } else { "b" })
+            + &two_host_tables(
+                "/opt/sg \"x\"",
+                &["demo", "--service", "bridge", "--"],
+                "10.0.0.1",
+                7447,
+            );
+        let f = file(&placed);
+        assert_eq!(f.graph.name.as_deref(), Some("g"));
+        let hosts: Vec<_> = f.nodes.iter().map(|n| n.host.clone().unwrap()).collect();
+        assert_eq!(hosts, ["a", "b"]);
+        assert_eq!(f.hosts["a"].listen, ["tcp/10.0.0.1:7447"]);
+        assert_eq!(f.hosts["b"].connect, ["tcp/10.0.0.1:7447"]);
+        assert_eq!(f.bridge.unwrap().executable, "/opt/sg \"x\"");
     }
 
     #[test]

@@ -131,10 +131,17 @@ impl TwoHosts {
         offset_s: u32,
     ) -> Command {
         let mut c = Command::new("ip");
-        c.args(["netns", "exec", self.ns(side), "unshare", "--time", "--fork"])
-            .arg(format!("--monotonic={offset_s}"))
-            .arg("--kill-child=SIGTERM")
-            .arg(program);
+        c.args([
+            "netns",
+            "exec",
+            self.ns(side),
+            "unshare",
+            "--time",
+            "--fork",
+        ])
+        .arg(format!("--monotonic={offset_s}"))
+        .arg("--kill-child=SIGTERM")
+        .arg(program);
         c
     }
 

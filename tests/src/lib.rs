@@ -310,27 +310,11 @@ pub fn pipeline_graph_with(
 /// image encoder on host `a` (its bridge listening on `addr_a`), the rest on `b` (dialling
 /// it); the bridge is `node bridge`.
 pub fn split_across_hosts(graph: &str, node: &str, addr_a: &str) -> String {
-    let mut out = String::new();
-    let mut in_node = false;
-    for line in graph.lines() {
-        out += line;
-        out.push('\n');
-        in_node |= line == "[[node]]";
-        if in_node {
-            if let Some(name) = line.strip_prefix("name = ") {
-                let host = match name.trim_matches('"') {
-                    "camera" | "image-encoder" => "a",
-                    _ => "b",
-                };
-                out += &format!("host = \"{host}\"\n");
-            }
-        }
-    }
-    out += &format!(
-        "\n[bridge]\nexecutable = {}\nargs = [\"bridge\"]\n\n[hosts.a]\nlisten = [\"tcp/{addr_a}:7447\"]\n\n[hosts.b]\nconnect = [\"tcp/{addr_a}:7447\"]\n",
-        quote(node)
-    );
-    out
+    use sketchgrasp_launch::hosts::{place_nodes, two_host_tables};
+    place_nodes(graph, |name| match name {
+        "camera" | "image-encoder" => "a",
+        _ => "b",
+    }) + &two_host_tables(node, &["bridge"], addr_a, 7447)
 }
 
 /// Writes [`pipeline_graph_with`] as `DIR/graph.toml` and runs the launcher on it.

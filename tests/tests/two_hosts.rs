@@ -16,8 +16,8 @@ use std::time::{Duration, Instant};
 
 use sketchgrasp_e2e::{pipeline_graph_with, split_across_hosts, Launched, Net, Scratch};
 use sketchgrasp_ipc_types::{names, GraspOutcome, Header, Stage};
-use sketchgrasp_profile::latency::{end_to_end_ns, hop_gaps};
 use sketchgrasp_launch::netns::{is_root, Side, TwoHosts};
+use sketchgrasp_profile::latency::{end_to_end_ns, hop_gaps};
 use sketchgrasp_service_runtime::{Flow, Input, Runtime, Wake};
 
 const NODE: &str = env!("CARGO_BIN_EXE_sketchgrasp-e2e-node");

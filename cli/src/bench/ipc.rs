@@ -24,7 +24,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone)]
 pub struct Args {
     /// Timed hops per payload size and transport (after 10 untimed warm-up hops).
     #[arg(long, default_value_t = 300)]
@@ -33,6 +33,13 @@ pub struct Args {
     /// "socket_p50_us", "socket_p99_us"} here.
     #[arg(long, value_name = "OUT")]
     json: Option<PathBuf>,
+    /// Payload sizes to time, in bytes [default: 64 B, 4 KiB, 64 KiB, 1 MiB, 4 MiB, 16 MiB].
+    #[arg(long, value_delimiter = ',')]
+    bytes: Vec<usize>,
+    /// The hop across two hosts instead, Fc-sized (root only): two network namespaces joined
+    /// by a veth pair, each host's bridge over Zenoh, beside the same size in shared memory.
+    #[arg(long)]
+    across_hosts: bool,
     /// Run as the receiving peer on this iceoryx2 prefix (spawned by the bench itself).
     #[arg(long, hide = true)]
     peer_prefix: Option<String>,
@@ -166,15 +173,53 @@ fn quantiles_us(h: &hdrhistogram::Histogram<u64>) -> [f64; 2] {
     ]
 }
 
+impl Args {
+    fn sizes(&self) -> Vec<usize> {
+        if self.bytes.is_empty() {
+            SIZES.to_vec()
+        } else {
+            self.bytes.clone()
+        }
+    }
+
+    /// These arguments with only the payload sizes `bytes`.
+    pub(super) fn with_bytes(&self, bytes: &[usize]) -> Self {
+        Args {
+            bytes: bytes.to_vec(),
+            json: None,
+            ..self.clone()
+        }
+    }
+
+    pub(super) fn samples(&self) -> usize {
+        self.samples
+    }
+}
+
+/// One size's shared-memory and socket hops between two processes: `(p50, p99)` µs each.
+pub(super) fn one_host(args: &Args) -> Result<Vec<([f64; 2], [f64; 2])>> {
+    let pid = std::process::id();
+    let prefix = format!("sgbenchipc_{pid}_");
+    let socket_path = std::env::temp_dir().join(format!("sketchgrasp-bench-ipc-{pid}.sock"));
+    let _ = std::fs::remove_file(&socket_path);
+    let result = sender(args, &prefix, &socket_path);
+    let _ = std::fs::remove_file(&socket_path);
+    sketchgrasp_service_runtime::remove_run_leftovers(&prefix)?;
+    Ok(result?.into_iter().map(|r| (r.ours, r.socket)).collect())
+}
+
 pub fn run(args: Args) -> Result<()> {
     if let Some(prefix) = &args.peer_prefix {
         let socket = args
             .peer_socket
             .as_ref()
             .context("--peer-prefix needs --peer-socket")?;
-        return peer(prefix, socket, args.samples);
+        return peer(prefix, socket, &args.sizes(), args.samples);
     }
     ensure!(args.samples > 0, "--samples must be at least 1");
+    if args.across_hosts {
+        return super::across_hosts::run(&args);
+    }
     let pid = std::process::id();
     let prefix = format!("sgbenchipc_{pid}_");
     let socket_path = std::env::temp_dir().join(format!("sketchgrasp-bench-ipc-{pid}.sock"));
@@ -221,8 +266,9 @@ pub fn run(args: Args) -> Result<()> {
 
 fn sender(args: &Args, prefix: &str, socket_path: &std::path::Path) -> Result<Vec<Row>> {
     let node = node(prefix)?;
+    let sizes = args.sizes();
     let mut outs: Vec<DataOut> = Vec::new();
-    for &bytes in &SIZES {
+    for &bytes in &sizes {
         let publisher = data_factory(&node, bytes)?
             .publisher_builder()
             .max_loaned_samples(1)
@@ -253,6 +299,14 @@ fn sender(args: &Args, prefix: &str, socket_path: &std::path::Path) -> Result<Ve
         .args(["bench", "ipc", "--peer-prefix", prefix, "--peer-socket"])
         .arg(socket_path)
         .args(["--samples", &args.samples.to_string()])
+        .arg("--bytes")
+        .arg(
+            sizes
+                .iter()
+                .map(ToString::to_string)
+                .collect::<Vec<_>>()
+                .join(","),
+        )
         .stdin(Stdio::null())
         .stderr(Stdio::inherit())
         .spawn()
@@ -304,7 +358,7 @@ fn sender(args: &Args, prefix: &str, socket_path: &std::path::Path) -> Result<Ve
 
     let mut rows = Vec::new();
     let mut buf = Vec::new();
-    for (k, &bytes) in SIZES.iter().enumerate() {
+    for (k, &bytes) in sizes.iter().enumerate() {
         eprintln!("{bytes} B: {} hops each way", args.samples);
         let (publisher, notifier) = &outs[k];
         let mut ours = hist();
@@ -370,13 +424,18 @@ fn sender(args: &Args, prefix: &str, socket_path: &std::path::Path) -> Result<Ve
 }
 
 /// The receiving side, in the spawned process.
-fn peer(prefix: &str, socket_path: &std::path::Path, samples: usize) -> Result<()> {
+fn peer(
+    prefix: &str,
+    socket_path: &std::path::Path,
+    sizes: &[usize],
+    samples: usize,
+) -> Result<()> {
     let mut stream = UnixStream::connect(socket_path)
         .with_context(|| format!("connecting to {}", socket_path.display()))?;
     stream.set_read_timeout(Some(TIMEOUT))?;
     let node = node(prefix)?;
     let mut ins: Vec<DataIn> = Vec::new();
-    for &bytes in &SIZES {
+    for &bytes in sizes {
         let sub = data_factory(&node, bytes)?
             .subscriber_builder()
             .buffer_size(2)

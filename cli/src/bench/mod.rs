@@ -1,5 +1,6 @@
 //! `sketchgrasp bench ...`: each benchmark in its own module.
 
+mod across_hosts;
 mod head;
 mod ipc;
 mod pipeline;

@@ -85,6 +85,7 @@ pub fn run(args: Args) -> Result<()> {
         timeout_s: args.timeout_s,
         replay: None,
         record: None,
+        two_hosts: false,
         print_graph: false,
         service: None,
         service_args: Vec::new(),
