@@ -272,3 +272,75 @@ fn the_link_cut_for_two_seconds_frames_flow_again_within_a_second() {
     // Host b's stages kept running through the cut: no restart.
     assert!(!log.contains("restarting"), "{log}");
 }
+
+#[test]
+fn host_a_killed_host_b_keeps_its_state_and_frames_flow_again_within_a_second() {
+    if skipped() {
+        return;
+    }
+    let dir = Scratch::new("sg2h-kill");
+    let mut s = split(&dir.0, "kill", 500);
+    let rt = Runtime::new(&s.prefix_b, "test").unwrap();
+    let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
+    // Every process of host a (camera, image encoder, bridge), from its launcher's lines.
+    let mut pids = BTreeMap::new();
+    while pids.len() < 3 {
+        let line = s.a.wait_line(WATCHDOG, |l| l.contains(": started, pid "));
+        let node = line
+            .trim_start_matches("[launch] ")
+            .split(':')
+            .next()
+            .unwrap()
+            .to_string();
+        pids.insert(node, Launched::parse_started_pid(&line).unwrap());
+    }
+    let killed: Cell<Option<Instant>> = Cell::new(None);
+    let seen = collect(
+        &rt,
+        &outcomes,
+        |seen| {
+            if killed.get().is_none() && seen.len() >= 3 {
+                for pid in pids.values() {
+                    // SAFETY: kill(2) of host a's processes, which this test's launcher started.
+                    unsafe { libc::kill(*pid as i32, libc::SIGKILL) };
+                }
+                killed.set(Some(Instant::now()));
+            }
+        },
+        // The frame in flight at the kill is lost; the source moves on after 500 ms.
+        |seen| seen.contains_key(&(FRAMES - 1)),
+    );
+    let killed = killed.get().unwrap();
+    assert!(
+        seen.len() as u64 >= FRAMES - 1,
+        "more than one frame lost: {:?}",
+        seen.keys()
+    );
+    // Back: host a's launcher restarted its bridge, and it was ready again (host b answered).
+    s.a.wait_line(WATCHDOG, |l| {
+        l.contains("bridge: started, pid") && l.contains("(restart")
+    });
+    s.a.wait_line(WATCHDOG, |l| l.contains("bridge: ready"));
+    s.b.wait_line(WATCHDOG, |l| l.contains("host a: its bridge restarted"));
+    s.b.interrupt(Duration::from_secs(30));
+    s.a.interrupt(Duration::from_secs(30));
+    let after: Vec<Instant> = seen
+        .values()
+        .map(|(t, _, _)| *t)
+        .filter(|t| *t > killed)
+        .collect();
+    let gap = *after.iter().min().unwrap() - killed;
+    eprintln!("host a killed: the next outcome on host b {gap:?} later");
+    // Restarts take 0.2 s, the bridges find each other within 0.5 s, a lost frame is
+    // re-triggered after 0.5 s: well within a second of host a being back, and 2 s in all.
+    assert!(gap <= Duration::from_secs(2), "{gap:?}");
+    let a_log = s.a.log.join("\n");
+    for node in pids.keys() {
+        let line = format!("{node}: killed by signal 9 (SIGKILL); restarting");
+        assert!(a_log.contains(&line), "{a_log}");
+    }
+    // Host b's bridge saw it; its stages never restarted: their state (the query, Fs) was kept.
+    let b_log = s.b.log.join("\n");
+    assert!(b_log.contains("host a: its bridge restarted"), "{b_log}");
+    assert!(!b_log.contains("restarting"), "{b_log}");
+}

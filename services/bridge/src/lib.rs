@@ -160,6 +160,10 @@ fn serde_json_list(v: &[String]) -> String {
 struct Peer {
     estimator: Estimator,
     last_answer: Option<Instant>,
+    /// The instance of the peer's bridge that answers (new after each restart), and how many
+    /// times it changed.
+    instance: Option<u64>,
+    restarts: u64,
 }
 
 type Peers = Arc<Mutex<BTreeMap<String, Peer>>>;
@@ -497,6 +501,8 @@ fn publish_inbound(
 fn start_clock(session: &zenoh::Session, args: &Args, peers: Peers) -> anyhow::Result<ClockTasks> {
     let graph = args.graph.clone();
     let host = args.host.clone();
+    // Tells this bridge from its predecessor after a restart.
+    let instance = now_ns() ^ (u64::from(std::process::id()) << 40);
     // Answer pings at once, in the callback: the answer's stamp is the whole measurement.
     let answerer = {
         let (session, graph, host) = (session.clone(), graph.clone(), host.clone());
@@ -506,11 +512,12 @@ fn start_clock(session: &zenoh::Session, args: &Args, peers: Peers) -> anyhow::R
             .callback(move |sample| {
                 let now = now_ns();
                 if let Some((seq, t0, from)) = parse_ping(&sample.payload().to_bytes()) {
-                    let mut pong = Vec::with_capacity(28);
+                    let mut pong = Vec::with_capacity(PONG_LEN);
                     pong.extend_from_slice(b"SGQ1");
                     pong.extend_from_slice(&seq.to_le_bytes());
                     pong.extend_from_slice(&t0.to_le_bytes());
                     pong.extend_from_slice(&now.to_le_bytes());
+                    pong.extend_from_slice(&instance.to_le_bytes());
                     let _ = session.put(pong_key(&graph, &from, &host), pong).wait();
                 }
             })
@@ -524,11 +531,15 @@ fn start_clock(session: &zenoh::Session, args: &Args, peers: Peers) -> anyhow::R
             .declare_subscriber(pong_key(&graph, &host, peer))
             .callback(move |sample| {
                 let t1 = now_ns();
-                if let Some((t0, peer)) = parse_pong(&sample.payload().to_bytes()) {
+                if let Some((t0, peer, instance)) = parse_pong(&sample.payload().to_bytes()) {
                     if let Ok(mut all) = peers.lock() {
                         let p = all.entry(peer_name.clone()).or_default();
                         p.estimator.add(RoundTrip { t0, peer, t1 });
                         p.last_answer = Some(Instant::now());
+                        if p.instance.is_some_and(|i| i != instance) {
+                            p.restarts += 1;
+                        }
+                        p.instance = Some(instance);
                     }
                 }
             })
@@ -600,14 +611,16 @@ fn parse_ping(b: &[u8]) -> Option<(u64, u64, String)> {
     Some((seq, t0, from.to_string()))
 }
 
-/// `SGQ1 | seq u64 | t0 u64 | peer's time u64` as `(t0, peer's time)`.
-fn parse_pong(b: &[u8]) -> Option<(u64, u64)> {
-    if b.len() != 28 || &b[..4] != b"SGQ1" {
+const PONG_LEN: usize = 36;
+
+/// `SGQ1 | seq u64 | t0 u64 | peer's time u64 | peer's instance u64` as `(t0, peer's time,
+/// instance)`.
+fn parse_pong(b: &[u8]) -> Option<(u64, u64, u64)> {
+    if b.len() != PONG_LEN || &b[..4] != b"SGQ1" {
         return None;
     }
-    let t0 = u64::from_le_bytes(b[12..20].try_into().ok()?);
-    let peer = u64::from_le_bytes(b[20..28].try_into().ok()?);
-    Some((t0, peer))
+    let word = |at: usize| b[at..at + 8].try_into().ok().map(u64::from_le_bytes);
+    Some((word(12)?, word(20)?, word(28)?))
 }
 
 /// Which peers answer, and the log lines when that changes.
@@ -616,6 +629,8 @@ struct Health {
     /// Per peer: `Some(since)` while lost (or never heard from), `None` while answering.
     lost_since: BTreeMap<String, Option<Instant>>,
     heard: BTreeMap<String, bool>,
+    /// Restarts of each peer's bridge already logged.
+    restarts: BTreeMap<String, u64>,
 }
 
 impl Health {
@@ -625,6 +640,7 @@ impl Health {
             lost_after,
             lost_since: peers.iter().map(|p| (p.clone(), Some(now))).collect(),
             heard: peers.iter().map(|p| (p.clone(), false)).collect(),
+            restarts: peers.iter().map(|p| (p.clone(), 0)).collect(),
         }
     }
 
@@ -650,16 +666,25 @@ impl Health {
 
     fn check(&mut self, peers: &Peers) -> Vec<String> {
         let now = Instant::now();
-        let answers: BTreeMap<String, Option<Instant>> = match peers.lock() {
+        let answers: BTreeMap<String, (Option<Instant>, u64)> = match peers.lock() {
             Ok(all) => all
                 .iter()
-                .map(|(k, v)| (k.clone(), v.last_answer))
+                .map(|(k, v)| (k.clone(), (v.last_answer, v.restarts)))
                 .collect(),
             Err(_) => return vec![],
         };
         let mut lines = Vec::new();
+        for (peer, logged) in &mut self.restarts {
+            let now_seen = answers.get(peer).map_or(0, |a| a.1);
+            if now_seen > *logged {
+                *logged = now_seen;
+                lines.push(format!(
+                    "host {peer}: its bridge restarted (a new instance answers); its topics flow again"
+                ));
+            }
+        }
         for (peer, lost) in &mut self.lost_since {
-            let last = answers.get(peer).copied().flatten();
+            let last = answers.get(peer).and_then(|a| a.0);
             let fresh = last.is_some_and(|t| now.duration_since(t) < self.lost_after);
             match (*lost, fresh) {
                 (None, false) => {
@@ -719,11 +744,11 @@ mod tests {
         );
         assert_eq!(parse_ping(b"SGP1"), None);
         let mut pong = b"SGQ1".to_vec();
-        for v in [1u64, 2, 3] {
+        for v in [1u64, 2, 3, 4] {
             pong.extend_from_slice(&v.to_le_bytes());
         }
-        assert_eq!(parse_pong(&pong), Some((2, 3)));
-        assert_eq!(parse_pong(&pong[..27]), None);
+        assert_eq!(parse_pong(&pong), Some((2, 3, 4)));
+        assert_eq!(parse_pong(&pong[..PONG_LEN - 1]), None);
     }
 
     #[test]
