@@ -32,6 +32,8 @@ done; done"
 run head "$exe" bench head --model models/default --runs 5 --threads 1 --append "$out/head.md"
 run sketch "$exe" bench sketch --nodes 256 --iters 200 --threads 1 --reference-iters 20
 run ipc "$exe" bench ipc --samples 300 --json "$out/ipc.json"
+# Across two hosts (network namespaces; needs root): skipped, and said so, otherwise.
+if [ "$(id -u)" -eq 0 ]; then run hosts "$exe" bench ipc --across-hosts --samples 300; fi
 run pipeline bash -c "for s in '240 320' '480 640'; do set -- \$s;
     $exe bench pipeline --height \$1 --width \$2 --frames 40 --warmup 2 --json $out/pipeline-\$2x\$1.json >/dev/null
 done"
@@ -107,6 +109,15 @@ for r in j("ipc.json"):
     b = r["bytes"]
     size = f"{b / 2**20:.1f} MiB" if b >= 2**20 else f"{b / 2**10:.0f} KiB" if b >= 2**10 else f"{b} B"
     print(f"| {size} | {r['ours_p50_us']:.1f} | {r['ours_p99_us']:.1f} | {r['socket_p50_us']:.1f} | {r['socket_p99_us']:.1f} | {r['socket_p50_us'] / r['ours_p50_us']:.1f}× |")
+
+print("\n## Across two hosts: an Fc-sized message over the bridge, beside shared memory\n")
+print("Publisher on host a to subscriber on host b: both bridges, Zenoh over TCP on a veth pair between two network namespaces of this machine (one clock times both ends), one message in flight; beside it the same size in shared memory between two processes of one host, in the same run (300 timed hops each after 10 warm-up).\n")
+print("```sh\nsudo sketchgrasp bench ipc --across-hosts --samples 300\n```\n")
+if (out / "hosts.stdout").exists():
+    print(ran("hosts") + "\n")
+    print("```text\n" + (out / "hosts.stdout").read_text().strip() + "\n```\n")
+else:
+    print("Not run: needs root.\n")
 
 ORDER = ["camera", "sketch_source", "sketch_encoder", "image_encoder", "grasp_detector", "grasp_executor", "end_to_end"]
 

@@ -412,4 +412,27 @@ fn the_shipped_graph_files_run_every_service_through_the_sketchgrasp_binary() {
         let plan = Plan::parse(&text, &context);
         assert!(plan.is_ok(), "{file}: {:?}", plan.err());
     }
+    // The two-host file: each host's part, with its bridge.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("two-hosts.toml");
+    let text = std::fs::read_to_string(&path).expect("read the graph file");
+    let context = PlanContext {
+        origin: "two-hosts.toml".into(),
+        graph_dir: path.parent().unwrap().to_path_buf(),
+        launcher_dir: Some(dir.path().to_path_buf()),
+        path: None,
+    };
+    let err = Plan::parse(&text, &context).unwrap_err().to_string();
+    assert!(err.contains("start one host's part with --host NAME"), "{err}");
+    for (host, nodes) in [
+        ("a", vec!["camera", "image-encoder", "bridge"]),
+        (
+            "b",
+            vec!["sketch-encoder", "grasp-detector", "grasp-executor", "bridge", "sketch-source"],
+        ),
+    ] {
+        let plan = Plan::parse_for_host(&text, &context, Some(host))
+            .unwrap_or_else(|e| panic!("host {host}: {e}"));
+        let names: Vec<&str> = plan.nodes.iter().map(|n| n.name.as_str()).collect();
+        assert_eq!(names, nodes, "host {host}");
+    }
 }
