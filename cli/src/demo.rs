@@ -683,10 +683,11 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         print!("{}", graph_toml(&args, None, &Launch::Binaries));
         return Ok(());
     }
-    let results = if args.two_hosts {
-        crate::two_hosts::run_graph(&args)?
+    let (results, across) = if args.two_hosts {
+        let (r, offset) = crate::two_hosts::run_graph(&args)?;
+        (r, Some(offset))
     } else {
-        run_graph(&args, true)?
+        (run_graph(&args, true)?, None)
     };
     for r in &results {
         let grasp = match &r.grasp {
@@ -707,10 +708,12 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     }
     let table = latency_table(&results);
     print!("\n{}", latency::format_table("stage (ms)", &table));
-    if args.two_hosts {
+    if let Some(offset) = &across {
         let hops = latency::hop_table(results.iter().map(|r| &r.header));
         print!("\n{}", latency::format_table("hop (ms)", &hops));
-        println!("image/features crosses from host a to host b (Zenoh over TCP); camera/frame too (to the executor), sketch/query from b to a. Host a's stamps are on host b's clock (the bridge's offset above).");
+        println!(
+            "image/features crossed from host a to host b over Zenoh (TCP); so did camera/frame (to the executor), and sketch/query from b to a. Host a's stamps were moved onto host b's clock: {offset}; hops that cross carry that uncertainty."
+        );
     }
     let hits = results.iter().filter(|r| r.hit).count();
     // Only synthetic frames have the ground truth the simulated robot judges by.

@@ -9,6 +9,7 @@
 use std::collections::BTreeSet;
 use std::io::BufRead;
 use std::process::{Child, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -34,6 +35,8 @@ fn host_of(node: &str) -> &'static str {
 struct HostLauncher {
     host: &'static str,
     child: Option<Child>,
+    /// Its bridge's `bridge ready: …` line (the peer and the clock offset), once printed.
+    ready: Arc<Mutex<Option<String>>>,
 }
 
 impl HostLauncher {
@@ -60,6 +63,8 @@ impl HostLauncher {
         // The bridges' lines (the link, the clock offset) and any error are shown; the nodes'
         // chatter is not, as in the one-host demo.
         let stderr = child.stderr.take().expect("piped");
+        let ready = Arc::new(Mutex::new(None));
+        let seen = ready.clone();
         std::thread::spawn(move || {
             for line in std::io::BufReader::new(stderr)
                 .lines()
@@ -68,11 +73,17 @@ impl HostLauncher {
                 if line.contains("[bridge]") || line.contains("error") || line.contains("gave up") {
                     eprintln!("[host {host}] {line}");
                 }
+                if let Some(rest) = line.split("bridge ready: ").nth(1) {
+                    if let Ok(mut r) = seen.lock() {
+                        r.get_or_insert_with(|| rest.to_string());
+                    }
+                }
             }
         });
         Ok(HostLauncher {
             host,
             child: Some(child),
+            ready,
         })
     }
 
@@ -110,8 +121,9 @@ impl Drop for HostLauncher {
     }
 }
 
-/// Runs the demo split across two hosts; the frames' results on host b.
-pub fn run_graph(args: &Args) -> anyhow::Result<Vec<FrameResult>> {
+/// Runs the demo split across two hosts: the frames' results on host b, and what host b's
+/// bridge said of host a once it answered (the clock offset and its uncertainty).
+pub fn run_graph(args: &Args) -> anyhow::Result<(Vec<FrameResult>, String)> {
     if args.replay.is_some() || args.record.is_some() || args.trace.wanted() {
         bail!("--two-hosts runs the live demo: without --replay, --record or --trace");
     }
@@ -162,7 +174,13 @@ pub fn run_graph(args: &Args) -> anyhow::Result<Vec<FrameResult>> {
         let mut b = HostLauncher::start(&hosts, Side::B, &exe, &files[1])?;
         let (results, failure, exit) = collect_outcomes(&rt, &outcomes, &expected, args.timeout_s);
         let clean = b.stop(Duration::from_secs(20)) & a.stop(Duration::from_secs(20));
-        Ok((results, failure, exit, clean))
+        let offset = b
+            .ready
+            .lock()
+            .ok()
+            .and_then(|r| r.clone())
+            .unwrap_or_default();
+        Ok((results, failure, exit, clean, offset))
     })();
     drop(outcomes);
     drop(rt);
@@ -173,7 +191,7 @@ pub fn run_graph(args: &Args) -> anyhow::Result<Vec<FrameResult>> {
         remove_run_leftovers(&prefix(host))?;
         left.extend(run_leftovers(&prefix(host)));
     }
-    let (results, failure, exit, clean) = result?;
+    let (results, failure, exit, clean, offset) = result?;
     if !left.is_empty() {
         bail!("the run left shared-memory files behind: {left:?}");
     }
@@ -186,5 +204,5 @@ pub fn run_graph(args: &Args) -> anyhow::Result<Vec<FrameResult>> {
     if !clean {
         bail!("a host's launcher did not stop cleanly");
     }
-    Ok(results.into_values().collect())
+    Ok((results.into_values().collect(), offset))
 }

@@ -422,12 +422,21 @@ fn the_shipped_graph_files_run_every_service_through_the_sketchgrasp_binary() {
         path: None,
     };
     let err = Plan::parse(&text, &context).unwrap_err().to_string();
-    assert!(err.contains("start one host's part with --host NAME"), "{err}");
+    assert!(
+        err.contains("start one host's part with --host NAME"),
+        "{err}"
+    );
     for (host, nodes) in [
         ("a", vec!["camera", "image-encoder", "bridge"]),
         (
             "b",
-            vec!["sketch-encoder", "grasp-detector", "grasp-executor", "bridge", "sketch-source"],
+            vec![
+                "sketch-encoder",
+                "grasp-detector",
+                "grasp-executor",
+                "bridge",
+                "sketch-source",
+            ],
         ),
     ] {
         let plan = Plan::parse_for_host(&text, &context, Some(host))
