@@ -107,12 +107,15 @@ fn across(hosts: &TwoHosts, samples: usize) -> Result<([f64; 2], String)> {
     let (tx, ready) = mpsc::channel();
     let _a = start_bridge(hosts, Side::A, &prefix_a, tx.clone())?;
     let _b = start_bridge(hosts, Side::B, &prefix_b, tx)?;
+    // Host b's line names host a and the offset it measured.
     let mut offsets = String::new();
     for _ in 0..2 {
         let line = ready.recv_timeout(TIMEOUT).map_err(|_| {
             anyhow::anyhow!("the bridges did not find each other within {TIMEOUT:?}")
         })?;
-        offsets = line;
+        if offsets.is_empty() || line.contains("host a answers") {
+            offsets = line;
+        }
     }
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 100_000_000_000, 3)?;
     for hop in 0..WARMUP + samples {
