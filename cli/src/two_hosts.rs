@@ -121,6 +121,25 @@ impl Drop for HostLauncher {
     }
 }
 
+/// A random token (32 hex digits from the OS) in a new 0600 file.
+pub fn write_token(path: &std::path::Path) -> anyhow::Result<()> {
+    use std::io::{Read, Write};
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .context("reading /dev/urandom for the link's token")?;
+    let token: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    writeln!(f, "{token}")?;
+    Ok(())
+}
+
 /// Runs the demo split across two hosts: the frames' results on host b, and what host b's
 /// bridge said of host a once it answered (the clock offset and its uncertainty).
 pub fn run_graph(args: &Args) -> anyhow::Result<(Vec<FrameResult>, String)> {
@@ -153,6 +172,10 @@ pub fn run_graph(args: &Args) -> anyhow::Result<(Vec<FrameResult>, String)> {
         hosts.ns_a, hosts.addr_a, hosts.veth_a, hosts.ns_b, hosts.addr_b, hosts.veth_b
     );
     let exe_str = exe.display().to_string();
+    // A fresh token for this run's link, only for this run's two hosts.
+    let token_file = dir.join("link.token");
+    write_token(&token_file)?;
+    let token_str = token_file.display().to_string();
     let mut files = Vec::new();
     for host in ["a", "b"] {
         let text = place_nodes(
@@ -161,6 +184,7 @@ pub fn run_graph(args: &Args) -> anyhow::Result<(Vec<FrameResult>, String)> {
         ) + &two_host_tables(
             &exe_str,
             &["demo", "--service", "bridge", "--"],
+            &token_str,
             &hosts.addr_a,
             PORT,
         );

@@ -61,15 +61,22 @@ pub fn place_nodes(text: &str, host_of: impl Fn(&str) -> &'static str) -> String
 }
 
 /// The `[bridge]` and `[hosts]` tables of two hosts on one link: `a` listens on
-/// `tcp/ADDR_A:PORT`, `b` dials it; the bridge is `executable args…`.
-pub fn two_host_tables(executable: &str, args: &[&str], addr_a: &str, port: u16) -> String {
+/// `tcp/ADDR_A:PORT`, `b` dials it; the bridge is `executable args…` with `token_file`.
+pub fn two_host_tables(
+    executable: &str,
+    args: &[&str],
+    token_file: &str,
+    addr_a: &str,
+    port: u16,
+) -> String {
     let quote = |s: &str| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""));
     let args: Vec<String> = args.iter().map(|a| quote(a)).collect();
     let endpoint = quote(&format!("tcp/{addr_a}:{port}"));
     format!(
-        "\n[bridge]\nexecutable = {}\nargs = [{}]\n\n[hosts.a]\nlisten = [{endpoint}]\n\n[hosts.b]\nconnect = [{endpoint}]\n",
+        "\n[bridge]\nexecutable = {}\nargs = [{}]\ntoken_file = {}\n\n[hosts.a]\nlisten = [{endpoint}]\n\n[hosts.b]\nconnect = [{endpoint}]\n",
         quote(executable),
-        args.join(", ")
+        args.join(", "),
+        quote(token_file)
     )
 }
 
@@ -182,6 +189,13 @@ pub fn part_for_host(mut file: GraphFile, host: &str) -> Result<GraphFile, Vec<V
             ));
         }
     }
+    if file.bridge.is_none() {
+        errors.push(error(
+            None,
+            "bridge",
+            "a graph over hosts needs a [bridge] table with token_file (the link's shared secret, a 0600 file with the same token on every host)".into(),
+        ));
+    }
     for (name, spec) in &file.hosts {
         if spec.listen.is_empty() && spec.connect.is_empty() {
             errors.push(error(
@@ -225,15 +239,13 @@ pub fn part_for_host(mut file: GraphFile, host: &str) -> Result<GraphFile, Vec<V
 }
 
 fn bridge_node(file: &GraphFile, host: &str, c: &Crossing, after: Vec<String>) -> NodeSpec {
-    let (executable, mut args) = match &file.bridge {
-        Some(b) => (b.executable.clone(), b.args.clone()),
-        None => (
-            "sketchgrasp".to_string(),
-            ["demo", "--service", "bridge", "--"]
-                .map(String::from)
-                .to_vec(),
-        ),
-    };
+    let bridge = file.bridge.as_ref().expect("checked by part_for_host");
+    let executable = bridge.executable.clone();
+    let mut args = bridge.args.clone().unwrap_or_else(|| {
+        ["demo", "--service", "bridge", "--"]
+            .map(String::from)
+            .to_vec()
+    });
     let graph = file.graph.name.clone().unwrap_or_else(|| "graph".into());
     let spec = &file.hosts[host];
     let mut flag = |name: &str, value: &str| {
@@ -244,6 +256,7 @@ fn bridge_node(file: &GraphFile, host: &str, c: &Crossing, after: Vec<String>) -
     flag("name", "{node}");
     flag("graph", &graph);
     flag("host", host);
+    flag("token-file", &bridge.token_file);
     for p in &c.peers {
         flag("peer", p);
     }
@@ -294,6 +307,8 @@ mod tests {
     const TWO: &str = r#"
 [graph]
 name = "demo"
+[bridge]
+token_file = "link.token"
 [hosts.a]
 listen = ["tcp/10.0.0.1:7447"]
 [hosts.b]
@@ -351,6 +366,8 @@ outputs = ["sketch/query"]
         assert_eq!(arg_after(bridge, "--in"), ["sketch/query@b"]);
         assert_eq!(arg_after(bridge, "--listen"), ["tcp/10.0.0.1:7447"]);
         assert_eq!(arg_after(bridge, "--peer"), ["b"]);
+        assert_eq!(arg_after(bridge, "--token-file"), ["link.token"]);
+        assert_eq!(bridge.executable, "sketchgrasp");
         assert_eq!(bridge.after, ["camera", "image-encoder"]);
         // camera/frame stays on host a: not bridged.
         assert_eq!(bridge.inputs, ["image/features"]);
@@ -373,6 +390,7 @@ outputs = ["sketch/query"]
             + &two_host_tables(
                 "/opt/sg \"x\"",
                 &["demo", "--service", "bridge", "--"],
+                "/t/tok",
                 "10.0.0.1",
                 7447,
             );
@@ -382,7 +400,9 @@ outputs = ["sketch/query"]
         assert_eq!(hosts, ["a", "b"]);
         assert_eq!(f.hosts["a"].listen, ["tcp/10.0.0.1:7447"]);
         assert_eq!(f.hosts["b"].connect, ["tcp/10.0.0.1:7447"]);
-        assert_eq!(f.bridge.unwrap().executable, "/opt/sg \"x\"");
+        let bridge = f.bridge.unwrap();
+        assert_eq!(bridge.executable, "/opt/sg \"x\"");
+        assert_eq!(bridge.token_file, "/t/tok");
     }
 
     #[test]
@@ -419,6 +439,17 @@ outputs = ["sketch/query"]
         assert!(
             e.iter()
                 .any(|e| e.problem.to_string().contains("published on hosts a and b")),
+            "{e:?}"
+        );
+
+        let e = part_for_host(
+            file(&TWO.replace("[bridge]\ntoken_file = \"link.token\"", "")),
+            "a",
+        )
+        .unwrap_err();
+        assert!(
+            e.iter()
+                .any(|e| e.problem.to_string().contains("token_file")),
             "{e:?}"
         );
 

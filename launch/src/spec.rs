@@ -21,7 +21,7 @@ pub struct GraphFile {
     /// nodes name a `host`; see [`crate::hosts`]).
     #[serde(default)]
     pub hosts: BTreeMap<String, HostSpec>,
-    /// The `[bridge]` table: how to start the cross-host bridge.
+    /// The `[bridge]` table: the link's token file and how to start the cross-host bridge.
     pub bridge: Option<BridgeSpec>,
 }
 
@@ -41,9 +41,17 @@ pub struct HostSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BridgeSpec {
+    #[serde(default = "default_bridge_executable")]
     pub executable: String,
-    #[serde(default)]
-    pub args: Vec<String>,
+    /// Default: `["demo", "--service", "bridge", "--"]` (the `sketchgrasp` binary's form).
+    pub args: Option<Vec<String>>,
+    /// The link's shared secret (a 0600 file, the same token on every host); relative to the
+    /// graph file's directory, placeholders allowed.
+    pub token_file: String,
+}
+
+fn default_bridge_executable() -> String {
+    "sketchgrasp".into()
 }
 
 /// The `[graph]` table: settings that apply to every node.

@@ -308,13 +308,21 @@ pub fn pipeline_graph_with(
 
 /// The pipeline graph `graph` split across two hosts as the two-host demo splits it: camera and
 /// image encoder on host `a` (its bridge listening on `addr_a`), the rest on `b` (dialling
-/// it); the bridge is `node bridge`.
-pub fn split_across_hosts(graph: &str, node: &str, addr_a: &str) -> String {
+/// it); the bridge is `node bridge`, the link's token in `token_file`.
+pub fn split_across_hosts(graph: &str, node: &str, addr_a: &str, token_file: &Path) -> String {
     use sketchgrasp_launch::hosts::{place_nodes, two_host_tables};
+    let token = token_file.display().to_string();
     place_nodes(graph, |name| match name {
         "camera" | "image-encoder" => "a",
         _ => "b",
-    }) + &two_host_tables(node, &["bridge"], addr_a, 7447)
+    }) + &two_host_tables(node, &["bridge"], &token, addr_a, 7447)
+}
+
+/// Writes a link token file (mode 0600) holding `token`.
+pub fn write_token(path: &Path, token: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::write(path, format!("{token}\n")).expect("write the token file");
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).expect("chmod 600");
 }
 
 /// Writes [`pipeline_graph_with`] as `DIR/graph.toml` and runs the launcher on it.

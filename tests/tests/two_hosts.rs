@@ -14,7 +14,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use sketchgrasp_e2e::{pipeline_graph_with, split_across_hosts, Launched, Net, Scratch};
+use sketchgrasp_e2e::{
+    pipeline_graph_with, split_across_hosts, write_token, Launched, Net, Scratch,
+};
 use sketchgrasp_ipc_types::{names, GraspOutcome, Header, Stage};
 use sketchgrasp_launch::netns::{is_root, Side, TwoHosts};
 use sketchgrasp_profile::latency::{end_to_end_ns, hop_gaps};
@@ -127,11 +129,25 @@ struct Split {
     prefix_b: String,
 }
 
+const TOKEN: &str = "e2e-link-token-0123456789";
+
 fn split(dir: &Path, tag: &str, frame_timeout_ms: u64) -> Split {
+    split_with_tokens(dir, tag, frame_timeout_ms, [TOKEN, TOKEN])
+}
+
+/// [`split`] with each host's own copy of the link token.
+fn split_with_tokens(dir: &Path, tag: &str, frame_timeout_ms: u64, tokens: [&str; 2]) -> Split {
     let hosts = TwoHosts::create(&format!("{tag}{}", std::process::id() % 10_000)).unwrap();
     let start = |side: Side, host: &str| {
         let prefix = format!("sg2h_{tag}{host}_{}_", std::process::id());
-        let text = split_across_hosts(&graph(&prefix, frame_timeout_ms), NODE, &hosts.addr_a);
+        let token = dir.join(format!("{host}.token"));
+        write_token(&token, tokens[(host == "b") as usize]);
+        let text = split_across_hosts(
+            &graph(&prefix, frame_timeout_ms),
+            NODE,
+            &hosts.addr_a,
+            &token,
+        );
         let file = dir.join(format!("{host}.toml"));
         std::fs::write(&file, text).unwrap();
         // Host a's clock runs CLOCK_AHEAD_S ahead, as another machine's would.
@@ -349,4 +365,30 @@ fn host_a_killed_host_b_keeps_its_state_and_frames_flow_again_within_a_second() 
     let b_log = s.b.log.join("\n");
     assert!(b_log.contains("host a: its bridge restarted"), "{b_log}");
     assert!(!b_log.contains("restarting"), "{b_log}");
+}
+
+#[test]
+fn a_host_without_the_links_token_is_refused() {
+    if skipped() {
+        return;
+    }
+    let dir = Scratch::new("sg2h-tok");
+    let mut s = split_with_tokens(&dir.0, "tok", 500, [TOKEN, "someone-elses-token-987654"]);
+    // Host a's bridge answers nobody, host b's is never let in: neither becomes ready, and no
+    // query reaches host a's camera.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+        s.a.drain();
+        s.b.drain();
+    }
+    s.b.interrupt(Duration::from_secs(30));
+    s.a.interrupt(Duration::from_secs(30));
+    let (a, b) = (s.a.log.join("\n"), s.b.log.join("\n"));
+    assert!(b.contains("bridge: started"), "{b}");
+    assert!(
+        !a.contains("bridge ready") && !b.contains("bridge ready"),
+        "{a}\n{b}"
+    );
+    assert!(!a.contains("frame 0"), "{a}");
 }

@@ -46,6 +46,7 @@ fn start_bridge(
     hosts: &TwoHosts,
     side: Side,
     prefix: &str,
+    token: &std::path::Path,
     ready: mpsc::Sender<String>,
 ) -> Result<Bridge> {
     let exe = std::env::current_exe().context("locating this executable")?;
@@ -68,6 +69,8 @@ fn start_bridge(
         .command(side, exe)
         .args(["demo", "--service", "bridge", "--", "--prefix", prefix])
         .args(["--graph", "bench-ipc", "--host", host, "--peer", peer])
+        .arg("--token-file")
+        .arg(token)
         .args(link)
         .args(topic)
         .stdin(Stdio::null())
@@ -105,8 +108,14 @@ fn across(hosts: &TwoHosts, samples: usize) -> Result<([f64; 2], String)> {
     let out = rt_a.slice_output::<f32>(names::IMAGE_FEATURES, FC_FLOATS)?;
     let input = rt_b.slice_input::<f32>(names::IMAGE_FEATURES)?;
     let (tx, ready) = mpsc::channel();
-    let _a = start_bridge(hosts, Side::A, &prefix_a, tx.clone())?;
-    let _b = start_bridge(hosts, Side::B, &prefix_b, tx)?;
+    let token = std::env::temp_dir().join(format!("sketchgrasp-bench-link-{pid}.token"));
+    let _ = std::fs::remove_file(&token);
+    crate::two_hosts::write_token(&token)?;
+    let started = start_bridge(hosts, Side::A, &prefix_a, &token, tx.clone())
+        .and_then(|a| start_bridge(hosts, Side::B, &prefix_b, &token, tx).map(|b| (a, b)));
+    let _bridges = started.inspect_err(|_| {
+        let _ = std::fs::remove_file(&token);
+    })?;
     // Host b's line names host a and the offset it measured.
     let mut offsets = String::new();
     for _ in 0..2 {
@@ -117,6 +126,8 @@ fn across(hosts: &TwoHosts, samples: usize) -> Result<([f64; 2], String)> {
             offsets = line;
         }
     }
+    // Both bridges have read it.
+    let _ = std::fs::remove_file(&token);
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 100_000_000_000, 3)?;
     for hop in 0..WARMUP + samples {
         let sample = out

@@ -18,6 +18,7 @@ pub mod clock;
 pub mod wire;
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -66,6 +67,10 @@ pub struct Args {
     /// `TOPIC@HOST`: a topic published on HOST that this host reads, repeatable.
     #[arg(long = "in")]
     pub ins: Vec<String>,
+    /// The link's shared secret: a file (mode 0600, 16+ characters) holding the same token on
+    /// every host. A peer that dials in without it is refused (Zenoh user-password auth).
+    #[arg(long)]
+    pub token_file: PathBuf,
     /// A peer that has not answered a ping for this long is logged as lost.
     #[arg(long, default_value_t = 1000)]
     pub lost_after_ms: u64,
@@ -120,7 +125,37 @@ fn pong_key(graph: &str, to: &str, from: &str) -> String {
     format!("sketchgrasp/{graph}/clock/{to}/pong/{from}")
 }
 
-fn zenoh_config(args: &Args) -> anyhow::Result<zenoh::Config> {
+/// The token in `path`: one line, at least 16 characters of `[A-Za-z0-9+/=_-]`, in a file only
+/// its owner can read.
+pub fn read_token(path: &Path) -> anyhow::Result<String> {
+    use std::os::unix::fs::PermissionsExt;
+    let meta = std::fs::metadata(path)
+        .with_context(|| format!("the link's token file {}", path.display()))?;
+    if meta.permissions().mode() & 0o077 != 0 {
+        bail!(
+            "the link's token file {} is readable by others (mode {:o}): chmod 600 it",
+            path.display(),
+            meta.permissions().mode() & 0o777
+        );
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the link's token file {}", path.display()))?;
+    let token = text.trim();
+    let ok = token.len() >= 16
+        && token
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"+/=_-".contains(&b));
+    if !ok {
+        bail!(
+            "the link's token file {} must hold one token of 16 or more characters of [A-Za-z0-9+/=_-]",
+            path.display()
+        );
+    }
+    Ok(token.to_string())
+}
+
+fn zenoh_config(args: &Args, dictionary: &Path) -> anyhow::Result<zenoh::Config> {
+    let token = read_token(&args.token_file)?;
     let mut config = zenoh::Config::default();
     let json = |v: &Vec<String>| serde_json_list(v);
     let set = |c: &mut zenoh::Config, key: &str, value: &str| {
@@ -137,6 +172,14 @@ fn zenoh_config(args: &Args) -> anyhow::Result<zenoh::Config> {
     // half a second.
     set(&mut config, "connect/timeout_ms", "-1")?;
     set(&mut config, "connect/exit_on_failure", "false")?;
+    // Every host proves the token when it dials, and checks it when dialled.
+    let auth = format!(
+        "{{ user: \"sketchgrasp\", password: \"{token}\", dictionary_file: {} }}",
+        serde_json_list(&[dictionary.display().to_string()])
+            .trim_start_matches('[')
+            .trim_end_matches(']')
+    );
+    set(&mut config, "transport/auth/usrpwd", &auth)?;
     set(
         &mut config,
         "connect/retry",
@@ -153,6 +196,35 @@ fn serde_json_list(v: &[String]) -> String {
         .map(|s| format!("\"{s}\""))
         .collect();
     format!("[{}]", items.join(","))
+}
+
+/// The user-password dictionary Zenoh reads at start: removed on drop.
+struct Dictionary(PathBuf);
+
+impl Dictionary {
+    fn write(node: &str, token: &str) -> anyhow::Result<Self> {
+        use std::io::Write;
+        use std::os::unix::fs::OpenOptionsExt;
+        let path = std::env::temp_dir().join(format!(
+            "sketchgrasp-bridge-{node}-{}.auth",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_file(&path);
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o600)
+            .open(&path)
+            .with_context(|| format!("writing {}", path.display()))?;
+        writeln!(f, "sketchgrasp:{token}")?;
+        Ok(Dictionary(path))
+    }
+}
+
+impl Drop for Dictionary {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
 }
 
 /// The clock offset and the last answer of each peer, shared by the bridge's threads.
@@ -198,9 +270,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
 
-    let session = zenoh::open(zenoh_config(&args)?)
+    // Zenoh reads the accepted credentials from a file: one line, only ours, gone at exit.
+    let dictionary = Dictionary::write(&me, &read_token(&args.token_file)?)?;
+    let config = zenoh_config(&args, &dictionary.0)?;
+    let session = zenoh::open(config)
         .wait()
         .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;
+    drop(dictionary);
     log!(
         me,
         "host {}: zenoh {} listening on {:?}, connecting to {:?}",
@@ -749,6 +825,34 @@ mod tests {
         }
         assert_eq!(parse_pong(&pong), Some((2, 3, 4)));
         assert_eq!(parse_pong(&pong[..PONG_LEN - 1]), None);
+    }
+
+    #[test]
+    fn a_token_file_is_checked_before_use() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("sgtoken{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("t");
+        let write = |text: &str, mode: u32| {
+            std::fs::write(&file, text).unwrap();
+            std::fs::set_permissions(&file, std::fs::Permissions::from_mode(mode)).unwrap();
+        };
+        write("abcdefghijklmnop0123\n", 0o600);
+        assert_eq!(read_token(&file).unwrap(), "abcdefghijklmnop0123");
+        write("abcdefghijklmnop0123\n", 0o644);
+        assert!(read_token(&file)
+            .unwrap_err()
+            .to_string()
+            .contains("chmod 600"));
+        write("short", 0o600);
+        assert!(read_token(&file)
+            .unwrap_err()
+            .to_string()
+            .contains("16 or more"));
+        write("abcdefghijklmnop\"0123", 0o600);
+        assert!(read_token(&file).is_err(), "a quote would break the config");
+        assert!(read_token(&dir.join("missing")).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
