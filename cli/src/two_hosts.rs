@@ -178,16 +178,23 @@ pub fn run_graph(args: &Args) -> anyhow::Result<(Vec<FrameResult>, String)> {
     let token_str = token_file.display().to_string();
     let mut files = Vec::new();
     for host in ["a", "b"] {
-        let text = place_nodes(
-            &graph_toml(&args, Some(&prefix(host)), &Launch::MultiCall(exe.clone())),
-            host_of,
-        ) + &two_host_tables(
-            &exe_str,
-            &["demo", "--service", "bridge", "--"],
-            &token_str,
-            &hosts.addr_a,
-            PORT,
-        );
+        // A frame lost with the link, or to a restart on the other host (whose ready event does
+        // not cross), is re-triggered after 500 ms rather than the one-host default of 5 s: the
+        // sketch source's flags are the only ones with `--every`.
+        let graph = graph_toml(&args, Some(&prefix(host)), &Launch::MultiCall(exe.clone()))
+            .replacen(
+                "\"--every\"",
+                "\"--frame-timeout-ms\", \"500\", \"--every\"",
+                1,
+            );
+        let text = place_nodes(&graph, host_of)
+            + &two_host_tables(
+                &exe_str,
+                &["demo", "--service", "bridge", "--"],
+                &token_str,
+                &hosts.addr_a,
+                PORT,
+            );
         let file = dir.join(format!("host-{host}.toml"));
         std::fs::write(&file, text)?;
         files.push(file);
