@@ -185,6 +185,11 @@ pub fn graph_toml(args: &Args, prefix: Option<&str>, launch: &Launch) -> String 
         "--frames".into(),
         frames.to_string(),
     ]);
+    if args.two_hosts {
+        // A frame lost with the link, or to a restart on the other host (whose ready event does
+        // not cross), is re-triggered after 500 ms rather than the one-host default of 5 s.
+        sketch_args.extend(["--frame-timeout-ms".into(), "500".into()]);
+    }
     // The first trigger waits for every other node, the recorder included.
     let mut first = vec![
         "camera",

@@ -92,24 +92,31 @@ impl HostLauncher {
         let Some(mut child) = self.child.take() else {
             return true;
         };
-        // SAFETY: kill(2) on our own child, not yet waited for.
-        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-        let deadline = Instant::now() + grace;
-        loop {
-            match child.try_wait() {
-                Ok(Some(status)) => return status.success(),
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(20))
-                }
-                _ => {
-                    eprintln!(
-                        "[demo] host {}'s launcher did not stop in {grace:?}: killed",
-                        self.host
-                    );
-                    let _ = child.kill();
-                    let _ = child.wait();
-                    return false;
-                }
+        let clean = interrupt(&mut child, grace);
+        if !clean {
+            eprintln!(
+                "[demo] host {}'s launcher did not stop cleanly in {grace:?}",
+                self.host
+            );
+        }
+        clean
+    }
+}
+
+/// SIGINT to `child`, as Ctrl-C would, then SIGKILL if it has not exited after `grace`.
+/// Whether it exited by itself, successfully.
+pub fn interrupt(child: &mut Child, grace: Duration) -> bool {
+    // SAFETY: kill(2) on our own child, not yet waited for.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let deadline = Instant::now() + grace;
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return status.success(),
+            Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            _ => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return false;
             }
         }
     }
@@ -178,15 +185,7 @@ pub fn run_graph(args: &Args) -> anyhow::Result<(Vec<FrameResult>, String)> {
     let token_str = token_file.display().to_string();
     let mut files = Vec::new();
     for host in ["a", "b"] {
-        // A frame lost with the link, or to a restart on the other host (whose ready event does
-        // not cross), is re-triggered after 500 ms rather than the one-host default of 5 s: the
-        // sketch source's flags are the only ones with `--every`.
-        let graph = graph_toml(&args, Some(&prefix(host)), &Launch::MultiCall(exe.clone()))
-            .replacen(
-                "\"--every\"",
-                "\"--frame-timeout-ms\", \"500\", \"--every\"",
-                1,
-            );
+        let graph = graph_toml(&args, Some(&prefix(host)), &Launch::MultiCall(exe.clone()));
         let text = place_nodes(&graph, host_of)
             + &two_host_tables(
                 &exe_str,

@@ -122,6 +122,29 @@ pub fn crossing(file: &GraphFile, host: &str) -> Crossing {
     c
 }
 
+/// The graph to run: `host`'s part of a graph over hosts, or a graph without hosts as it is.
+/// A graph over hosts without `host` is refused, naming its hosts.
+pub fn select(file: GraphFile, host: Option<&str>) -> Result<GraphFile, Vec<ValidationError>> {
+    match host {
+        Some(h) => part_for_host(file, h),
+        None => {
+            let hosts = hosts_of(&file);
+            if hosts.is_empty() {
+                return Ok(file);
+            }
+            let hosts: Vec<String> = hosts.into_iter().collect();
+            Err(vec![error(
+                None,
+                "host",
+                format!(
+                    "this graph places its nodes on hosts {}: start one host's part with --host NAME",
+                    hosts.join(", ")
+                ),
+            )])
+        }
+    }
+}
+
 /// `host`'s part of a graph that places nodes on hosts, as a graph of its own.
 pub fn part_for_host(mut file: GraphFile, host: &str) -> Result<GraphFile, Vec<ValidationError>> {
     let mut errors = Vec::new();

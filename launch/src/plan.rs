@@ -199,22 +199,7 @@ impl Plan {
             Ok(file) => file,
             Err(err) => return Err(invalid(vec![serde_error(&locator, &err)])),
         };
-        let file = match host {
-            Some(h) => crate::hosts::part_for_host(file, h).map_err(invalid)?,
-            None if !crate::hosts::hosts_of(&file).is_empty() => {
-                let hosts: Vec<String> = crate::hosts::hosts_of(&file).into_iter().collect();
-                return Err(invalid(vec![ValidationError {
-                    node: None,
-                    field: "host".into(),
-                    location: None,
-                    problem: Problem::Invalid(format!(
-                        "this graph places its nodes on hosts {}: start one host's part with --host NAME",
-                        hosts.join(", ")
-                    )),
-                }]));
-            }
-            None => file,
-        };
+        let file = crate::hosts::select(file, host).map_err(invalid)?;
         let mut v = Validator {
             locator: &locator,
             errors: Vec::new(),

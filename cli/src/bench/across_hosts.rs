@@ -13,7 +13,7 @@
 use std::io::BufRead;
 use std::process::{Child, Stdio};
 use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{bail, ensure, Context, Result};
 use sketchgrasp_ipc_types::{names, Header};
@@ -30,14 +30,7 @@ struct Bridge(Option<Child>);
 impl Drop for Bridge {
     fn drop(&mut self) {
         if let Some(mut c) = self.0.take() {
-            // SAFETY: kill(2) on our own child, not yet waited for.
-            unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while matches!(c.try_wait(), Ok(None)) && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
+            crate::two_hosts::interrupt(&mut c, Duration::from_secs(10));
         }
     }
 }
