@@ -7,6 +7,8 @@
 
 use std::collections::VecDeque;
 
+use sketchgrasp_ipc_types::Header;
+
 /// Round trips kept; at the bridge's 10 pings a second, the last 6.4 s.
 pub const WINDOW: usize = 64;
 
@@ -70,9 +72,41 @@ impl Estimator {
     }
 }
 
+/// Moves every stage stamp of a header from the sender's clock to this host's: `offset_ns` is
+/// the sender's clock minus ours. Unset stamps (0) stay unset; a stamp that would fall before
+/// our clock's start is clamped to 1 ns (still set).
+pub fn to_local_clock(header: &mut Header, offset_ns: i64) {
+    for stamp in &mut header.stamps {
+        for t in [
+            &mut stamp.received_ns,
+            &mut stamp.computed_ns,
+            &mut stamp.published_ns,
+        ] {
+            if *t != 0 {
+                let local = i128::from(*t) - i128::from(offset_ns);
+                *t = local.clamp(1, i128::from(u64::MAX)) as u64;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sketchgrasp_ipc_types::{Category, Stage};
+
+    fn header() -> Header {
+        let mut h = Header {
+            seq: 7,
+            query_id: 3,
+            category: Category::new("banana").unwrap(),
+            ..Header::default()
+        };
+        h.stamp_mut(Stage::Camera).published_ns = 1_000;
+        h.stamp_mut(Stage::ImageEncoder).received_ns = 2_000;
+        h.frame.width = 320;
+        h
+    }
 
     /// A peer whose clock runs `offset` ahead of ours, reached with these one-way delays.
     fn trip(t0: u64, offset: i64, out: u64, back: u64) -> RoundTrip {
@@ -144,5 +178,18 @@ mod tests {
             t1: 9,
         });
         assert_eq!(e.offset(), None);
+    }
+
+    #[test]
+    fn stamps_move_to_the_local_clock_and_unset_ones_stay_unset() {
+        let mut h = header();
+        to_local_clock(&mut h, 400);
+        assert_eq!(h.stamp(Stage::Camera).published_ns, 600);
+        assert_eq!(h.stamp(Stage::ImageEncoder).received_ns, 1_600);
+        assert_eq!(h.stamp(Stage::Camera).received_ns, 0);
+        to_local_clock(&mut h, -400);
+        assert_eq!(h, header());
+        to_local_clock(&mut h, 5_000);
+        assert_eq!(h.stamp(Stage::Camera).published_ns, 1);
     }
 }

@@ -1,46 +1,45 @@
 //! The cross-host bridge: one process per host of a graph split across machines
-//! (`sketchgrasp launch FILE --host NAME` adds it). It carries the topics that leave this host to
-//! the others over Zenoh, and publishes the topics that come from them into this host's shared
-//! memory, in that order: the sample, then the wake on its event service, so a subscriber never
-//! wakes to an empty queue. Topics that stay on a host never pass through it.
+//! (`sketchgrasp launch FILE --host NAME` adds it). The topics that leave this host cross in
+//! iceoryx2's link tunnel over Zenoh ([`tunnel`]): the bridge copies each sample into the topic's
+//! link service, the tunnel carries it, and the bridge on the receiving host publishes it on that
+//! host's topic, then wakes the subscribers, in that order, so a subscriber never wakes to an
+//! empty queue. Topics that stay on a host never pass through it.
 //!
-//! Each host keeps its own CLOCK_MONOTONIC. The bridges ping each other ten times a second; the
-//! shortest recent round trip gives each peer's clock offset and its uncertainty
-//! ([`clock`]), and every header that arrives is moved onto this host's clock
-//! ([`wire::to_local_clock`]) before it is published, so the latency table, the trace and the
+//! Each host keeps its own CLOCK_MONOTONIC. The bridges ping each other ten times a second on
+//! the same Zenoh session; the shortest recent round trip gives each peer's clock offset and its
+//! uncertainty ([`clock`]), and every header that arrives is moved onto this host's clock
+//! ([`clock::to_local_clock`]) before it is published, so the latency table, the trace and the
 //! recordings on this host read one clock. The pings are also the link's health: a peer that
 //! has not answered for `--lost-after-ms` is logged as lost, and logged again when it is back.
 //!
-//! Zenoh keys, under `sketchgrasp/GRAPH/`: `data/TOPIC` (a [`wire`] frame),
-//! `clock/HOST/ping` (to HOST) and `clock/HOST/pong/PEER` (from PEER to HOST).
+//! Zenoh keys: the tunnel's own (`iox2/...`), and under `sketchgrasp/GRAPH/`, `clock/HOST/ping`
+//! (to HOST) and `clock/HOST/pong/PEER` (from PEER to HOST).
 
 pub mod clock;
-mod link;
+mod peers;
 mod ports;
 mod token;
-pub mod wire;
+mod tunnel;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc, Mutex};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{anyhow, bail};
 use sketchgrasp_service_runtime::{log, CommonArgs, Flow, Runtime, Wake};
-use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
-use link::{start_clock, Health, Peer, Peers, PING_EVERY};
-use ports::{publish_inbound, topic, OutPort};
+use peers::{offset_of, start_clock, Health, Peer, Peers, PING_EVERY};
+pub use ports::MAX_PAYLOAD;
+use ports::{topic, InPort, OutPort};
 pub use token::read_token;
 use token::Dictionary;
-
-/// How many frames from the link may wait for the publishing thread.
-const INBOX: usize = 64;
+use tunnel::Tunnel;
 #[derive(clap::Parser, Debug, Clone)]
 #[command(
     name = "sketchgrasp-bridge",
-    about = "Carries a graph's cross-host topics over Zenoh"
+    about = "Carries a graph's cross-host topics in iceoryx2's link tunnel over Zenoh"
 )]
 pub struct Args {
     #[command(flatten)]
@@ -87,10 +86,6 @@ fn check_host(name: &str) -> anyhow::Result<()> {
         bail!("host name {name:?}: 1-32 of [A-Za-z0-9_-]");
     }
     Ok(())
-}
-
-fn data_key(graph: &str, topic: &str) -> String {
-    format!("sketchgrasp/{graph}/data/{topic}")
 }
 
 fn zenoh_config(args: &Args, token: &str, dictionary: &Path) -> anyhow::Result<zenoh::Config> {
@@ -174,55 +169,70 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let _clock = start_clock(&session, &args, peers.clone())?;
 
-    // Frames from the link go to a thread with its own node: the zenoh callbacks never touch
-    // shared memory, and this thread's loop never waits on the network.
-    let (inbox, frames) = mpsc::sync_channel::<(usize, Vec<u8>)>(INBOX);
-    let mut subscribers = Vec::new();
-    for (i, ((name, _), _)) in ins.iter().enumerate() {
-        let inbox = inbox.clone();
-        let sub = session
-            .declare_subscriber(data_key(&args.graph, name))
-            .callback(move |sample| {
-                let _ = inbox.send((i, sample.payload().to_bytes().into_owned()));
-            })
-            .wait()
-            .map_err(|e| anyhow!("subscribing to {name} on the link: {e}"))?;
-        subscribers.push(sub);
-    }
-    drop(inbox);
-    let inbound = {
-        let (prefix, node) = (args.common.prefix.clone(), format!("{me}-in"));
-        let (ins, peers, stop) = (ins.clone(), peers.clone(), stop.clone());
-        std::thread::Builder::new()
-            .name("bridge-in".into())
-            .spawn(move || publish_inbound(&prefix, &node, &ins, &peers, &stop, &frames))
-            .context("starting the inbound thread")?
-    };
-
+    // The link services first, then the tunnel: its first discovery finds them, so both
+    // sides' channels are open before the first ping is answered.
     let rt = Runtime::new(&args.common.prefix, &me)?;
-    let mut ports = Vec::new();
-    for (name, kind) in &outs {
-        let publisher = session
-            .declare_publisher(data_key(&args.graph, name))
-            // Lossless: a query or a frame is never dropped on a full queue; while the link is
-            // down the forwarding waits, and resumes when it is back.
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(|e| anyhow!("declaring {name} on the link: {e}"))?;
-        ports.push((OutPort::open(&rt, name, *kind)?, publisher));
-    }
-    let attachments: Vec<_> = ports.iter().map(|(p, _)| p.attach()).collect();
+    let outs = outs
+        .iter()
+        .map(|(name, kind)| OutPort::open(&rt, name, *kind))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut ins = ins
+        .iter()
+        .map(|((name, kind), from)| Ok((*name, InPort::open(&rt, name, *kind)?, from.clone())))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut tunnel = Tunnel::open(&session, &args.common.prefix, &format!("{me}-link"), &me)?;
+    tunnel.discover();
+    let wake_service = format!("{me}/link-wake");
+    let wake = rt
+        .node()
+        .service_builder(
+            &iceoryx2::prelude::ServiceName::new(&wake_service)
+                .map_err(|e| anyhow!("service {wake_service}: {e:?}"))?,
+        )
+        .event()
+        .open_or_create()
+        .map_err(|e| anyhow!("service {wake_service}: {e:?}"))?
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow!("listener on {wake_service}: {e:?}"))?;
+    let wake_thread = tunnel.relay_wakes(&args.common.prefix, &wake_service, stop.clone())?;
+
+    let mut attachments: Vec<_> = outs.iter().map(OutPort::attach).collect();
+    attachments.push(sketchgrasp_service_runtime::Attach {
+        listener: &wake,
+        deadline: None,
+    });
     let mut health = Health::new(&args.peers, Duration::from_millis(args.lost_after_ms));
     let mut announced = false;
+    let mut refused = 0u64;
+    let mut take_inbound = |tunnel: &mut Tunnel| {
+        tunnel.propagate();
+        for (name, port, from) in &mut ins {
+            let offset = offset_of(&peers, from).map(|o| o.offset_ns);
+            if let Err(e) = port.publish(&rt, name, offset) {
+                refused += 1;
+                log!(
+                    me,
+                    "{name} from host {from}: dropped ({e:#}); {refused} so far"
+                );
+            }
+        }
+    };
     let exit = rt.run(&attachments, Some(PING_EVERY), |wake| {
         match wake {
-            Wake::Input(i) => {
-                let (port, publisher) = &ports[i];
-                if let Err(e) = port.forward(publisher) {
-                    log!(me, "forwarding {}: {e:#}", port.service());
+            Wake::Input(i) if i < outs.len() => {
+                if let Err(e) = outs[i].forward() {
+                    log!(me, "forwarding {}: {e:#}", outs[i].service());
                 }
+                tunnel.propagate();
+            }
+            Wake::Input(_) => {
+                take_inbound(&mut tunnel);
+                tunnel.discover();
             }
             Wake::Tick => {
+                tunnel.discover();
+                take_inbound(&mut tunnel);
                 for line in health.check(&peers) {
                     log!(me, "{line}");
                 }
@@ -237,8 +247,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     })?;
     log!(me, "stopping ({exit:?})");
     stop.store(true, Ordering::Relaxed);
-    drop(subscribers);
-    let _ = inbound.join();
+    let _ = wake_thread.join();
+    drop(tunnel);
     let _ = session.close().wait();
     Ok(())
 }

@@ -1,20 +1,22 @@
-//! The shared-memory side of the crossing topics: the subscriber of each topic that leaves this
-//! host (its samples go to the link as [`wire`] frames), and the publisher of each topic that
-//! arrives, with the inbound thread that checks frames, moves their stamps onto this host's
-//! clock and publishes them, then wakes the subscribers.
-
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
-use std::time::Duration;
+//! The shared-memory side of the crossing topics. Each topic that leaves this host is read from
+//! its local service and copied into its link service, which the [`tunnel`](crate::tunnel)
+//! carries to the other hosts; each topic that arrives is taken from its link service, its
+//! stamps moved onto this host's clock, published on the local service, then its subscribers
+//! are woken.
 
 use anyhow::{anyhow, bail};
-use sketchgrasp_ipc_types::{names, SketchQuery};
-use sketchgrasp_service_runtime::{log, Input, Output, Runtime};
-use zenoh::Wait;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use sketchgrasp_ipc_types::{names, Header, SketchQuery};
+use sketchgrasp_service_runtime::{Input, Output, Runtime};
 
-use crate::link::{offset_of, Peers};
-use crate::wire;
+use crate::clock::to_local_clock;
+use crate::tunnel::link_service;
 
+/// The largest payload taken from the link: far above Fc at 1280×720 (about 7 MB), far below
+/// what would hurt to publish.
+pub const MAX_PAYLOAD: usize = 64 << 20;
 /// How a topic's payload is laid out, for the ports and the size checks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Kind {
@@ -41,212 +43,207 @@ pub(crate) fn topic(name: &str) -> anyhow::Result<(&'static str, Kind)> {
     Ok((name, kind))
 }
 
-/// The subscriber side of an outgoing topic.
+/// The subscriber side of an outgoing topic: the local topic in, its link service out.
 pub(crate) enum OutPort {
-    Bytes(Input<[u8]>),
-    Floats(Input<[f32]>),
-    Query(Input<SketchQuery>),
+    Bytes(Input<[u8]>, Publisher<ipc::Service, [u8], Header>),
+    Floats(Input<[f32]>, Publisher<ipc::Service, [f32], Header>),
+    Query(
+        Input<SketchQuery>,
+        Publisher<ipc::Service, SketchQuery, Header>,
+    ),
+}
+
+/// A publisher of slices on a link service, grown by powers of two as frames get larger.
+fn link_slice_publisher<E: std::fmt::Debug + ZeroCopySend + Copy>(
+    rt: &Runtime,
+    name: &str,
+) -> anyhow::Result<Publisher<ipc::Service, [E], Header>> {
+    link_service!(rt.node(), name, [E])?
+        .publisher_builder()
+        .initial_max_slice_len(4096)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(|e| anyhow!("publisher on the link service of {name}: {e:?}"))
 }
 
 impl OutPort {
     pub(crate) fn open(rt: &Runtime, name: &'static str, kind: Kind) -> anyhow::Result<Self> {
         Ok(match kind {
-            Kind::Bytes => OutPort::Bytes(rt.slice_input(name)?),
-            Kind::Floats => OutPort::Floats(rt.slice_input(name)?),
-            Kind::Query => OutPort::Query(rt.input(name)?),
+            Kind::Bytes => OutPort::Bytes(rt.slice_input(name)?, link_slice_publisher(rt, name)?),
+            Kind::Floats => OutPort::Floats(rt.slice_input(name)?, link_slice_publisher(rt, name)?),
+            Kind::Query => {
+                let link = link_service!(rt.node(), name, SketchQuery)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| anyhow!("publisher on the link service of {name}: {e:?}"))?;
+                OutPort::Query(rt.input(name)?, link)
+            }
         })
     }
 
     pub(crate) fn attach(&self) -> sketchgrasp_service_runtime::Attach<'_> {
         match self {
-            OutPort::Bytes(i) => i.wait(),
-            OutPort::Floats(i) => i.wait(),
-            OutPort::Query(i) => i.wait(),
+            OutPort::Bytes(i, _) => i.wait(),
+            OutPort::Floats(i, _) => i.wait(),
+            OutPort::Query(i, _) => i.wait(),
         }
     }
 
     pub(crate) fn service(&self) -> &'static str {
         match self {
-            OutPort::Bytes(i) => i.service,
-            OutPort::Floats(i) => i.service,
-            OutPort::Query(i) => i.service,
+            OutPort::Bytes(i, _) => i.service,
+            OutPort::Floats(i, _) => i.service,
+            OutPort::Query(i, _) => i.service,
         }
     }
 
-    /// Sends every waiting sample over the link, oldest first.
-    pub(crate) fn forward(&self, publisher: &zenoh::pubsub::Publisher<'_>) -> anyhow::Result<()> {
-        let put = |frame: Vec<u8>| {
-            publisher
-                .put(frame)
-                .wait()
-                .map_err(|e| anyhow!("zenoh put: {e}"))
-        };
-        macro_rules! drain {
-            ($input:expr, $bytes:expr) => {
+    /// Copies every waiting sample into the link service, oldest first.
+    pub(crate) fn forward(&self) -> anyhow::Result<()> {
+        macro_rules! drain_slices {
+            ($input:expr, $link:expr) => {
                 while let Some(s) = $input
                     .subscriber
                     .receive()
                     .map_err(|e| anyhow!("receive: {e:?}"))?
                 {
-                    put(wire::encode(s.user_header(), $bytes(s.payload())))?;
+                    let mut out = $link
+                        .loan_slice_uninit(s.payload().len())
+                        .map_err(|e| anyhow!("loan on the link service: {e:?}"))?;
+                    *out.user_header_mut() = *s.user_header();
+                    out.write_from_slice(s.payload())
+                        .send()
+                        .map_err(|e| anyhow!("send on the link service: {e:?}"))?;
                 }
             };
         }
         match self {
-            OutPort::Bytes(i) => drain!(i, std::convert::identity::<&[u8]>),
-            OutPort::Floats(i) => drain!(i, f32_bytes),
-            OutPort::Query(i) => drain!(i, query_bytes),
-        }
-        Ok(())
-    }
-}
-
-fn f32_bytes(p: &[f32]) -> &[u8] {
-    // SAFETY: f32 has no padding; the bytes are only read.
-    unsafe { std::slice::from_raw_parts(p.as_ptr().cast::<u8>(), std::mem::size_of_val(p)) }
-}
-
-fn query_bytes(q: &SketchQuery) -> &[u8] {
-    // SAFETY: SketchQuery is repr(C) plain data; the bytes are only read.
-    unsafe {
-        std::slice::from_raw_parts(
-            (q as *const SketchQuery).cast::<u8>(),
-            std::mem::size_of::<SketchQuery>(),
-        )
-    }
-}
-
-/// The publisher side of an incoming topic; slice publishers are made at the first frame's
-/// size (and made again if a later frame is larger).
-enum InPort {
-    Bytes(Option<(Output<[u8]>, usize)>),
-    Floats(Option<(Output<[f32]>, usize)>),
-    Query(Output<SketchQuery>),
-}
-
-impl InPort {
-    fn open(rt: &Runtime, name: &'static str, kind: Kind) -> anyhow::Result<Self> {
-        Ok(match kind {
-            Kind::Bytes => InPort::Bytes(None),
-            Kind::Floats => InPort::Floats(None),
-            Kind::Query => InPort::Query(rt.output(name)?),
-        })
-    }
-
-    fn elem(&self) -> usize {
-        match self {
-            InPort::Bytes(_) => 1,
-            InPort::Floats(_) => 4,
-            InPort::Query(_) => std::mem::size_of::<SketchQuery>(),
-        }
-    }
-
-    fn publish(
-        &mut self,
-        rt: &Runtime,
-        name: &'static str,
-        header: sketchgrasp_ipc_types::Header,
-        payload: &[u8],
-    ) -> anyhow::Result<()> {
-        macro_rules! slice {
-            ($slot:expr, $elem:ty) => {{
-                let n = payload.len() / std::mem::size_of::<$elem>();
-                if $slot.as_ref().is_none_or(|(_, cap)| *cap < n) {
-                    *$slot = None;
-                    *$slot = Some((rt.slice_output::<$elem>(name, n)?, n));
+            OutPort::Bytes(i, link) => drain_slices!(i, link),
+            OutPort::Floats(i, link) => drain_slices!(i, link),
+            OutPort::Query(i, link) => {
+                while let Some(s) = i
+                    .subscriber
+                    .receive()
+                    .map_err(|e| anyhow!("receive: {e:?}"))?
+                {
+                    let mut out = link
+                        .loan_uninit()
+                        .map_err(|e| anyhow!("loan on the link service: {e:?}"))?
+                        .write_payload(*s.payload());
+                    *out.user_header_mut() = *s.user_header();
+                    out.send()
+                        .map_err(|e| anyhow!("send on the link service: {e:?}"))?;
                 }
-                let (out, _) = $slot.as_ref().expect("made above");
-                let mut sample = out
-                    .publisher
-                    .loan_slice_uninit(n)
-                    .map_err(|e| anyhow!("loan: {e:?}"))?;
-                // SAFETY: the slot holds n elements; exactly n × size bytes are copied in, so
-                // every element is written before assume_init.
-                let mut sample = unsafe {
-                    std::ptr::copy_nonoverlapping(
-                        payload.as_ptr(),
-                        sample.payload_mut().as_mut_ptr().cast::<u8>(),
-                        payload.len(),
-                    );
-                    sample.assume_init()
-                };
-                *sample.user_header_mut() = header;
-                sample.send().map_err(|e| anyhow!("send: {e:?}"))?;
-                out.notify()?;
-            }};
-        }
-        match self {
-            InPort::Bytes(slot) => slice!(slot, u8),
-            InPort::Floats(slot) => slice!(slot, f32),
-            InPort::Query(out) => {
-                if payload.len() != std::mem::size_of::<SketchQuery>() {
-                    bail!("a query of {} bytes (expected one)", payload.len());
-                }
-                // SAFETY: exactly one SketchQuery's bytes, read unaligned; every bit pattern
-                // is a valid SketchQuery (integers, floats, bytes; the sketch encoder checks
-                // the counts of every query it reads).
-                let query = unsafe { std::ptr::read_unaligned(payload.as_ptr().cast()) };
-                let mut sample = out
-                    .publisher
-                    .loan_uninit()
-                    .map_err(|e| anyhow!("loan: {e:?}"))?
-                    .write_payload(query);
-                *sample.user_header_mut() = header;
-                sample.send().map_err(|e| anyhow!("send: {e:?}"))?;
-                out.notify()?;
             }
         }
         Ok(())
     }
 }
 
-/// The inbound thread: frames from the link, checked, put on this host's clock, published.
-pub(crate) fn publish_inbound(
-    prefix: &str,
-    node: &str,
-    ins: &[((&'static str, Kind), String)],
-    peers: &Peers,
-    stop: &AtomicBool,
-    frames: &mpsc::Receiver<(usize, Vec<u8>)>,
-) {
-    let setup = || -> anyhow::Result<(Runtime, Vec<InPort>)> {
-        let rt = Runtime::new(prefix, node)?;
-        let ports = ins
-            .iter()
-            .map(|((name, kind), _)| InPort::open(&rt, name, *kind))
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        Ok((rt, ports))
-    };
-    let (rt, mut ports) = match setup() {
-        Ok(v) => v,
-        Err(e) => {
-            log!(node, "error: {e:#}; nothing is published from the link");
-            return;
+/// The publisher side of an incoming topic: its link service in, the local topic out. Slice
+/// publishers are made at the first sample's size (and made again if a later one is larger).
+pub(crate) enum InPort {
+    Bytes(
+        Subscriber<ipc::Service, [u8], Header>,
+        Option<(Output<[u8]>, usize)>,
+    ),
+    Floats(
+        Subscriber<ipc::Service, [f32], Header>,
+        Option<(Output<[f32]>, usize)>,
+    ),
+    Query(
+        Subscriber<ipc::Service, SketchQuery, Header>,
+        Output<SketchQuery>,
+    ),
+}
+
+impl InPort {
+    pub(crate) fn open(rt: &Runtime, name: &'static str, kind: Kind) -> anyhow::Result<Self> {
+        macro_rules! subscriber {
+            ($payload:ty) => {
+                link_service!(rt.node(), name, $payload)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| anyhow!("subscriber on the link service of {name}: {e:?}"))?
+            };
         }
-    };
-    let mut refused = 0u64;
-    while !stop.load(Ordering::Relaxed) {
-        let Ok((i, frame)) = frames.recv_timeout(Duration::from_millis(100)) else {
-            continue;
+        Ok(match kind {
+            Kind::Bytes => InPort::Bytes(subscriber!([u8]), None),
+            Kind::Floats => InPort::Floats(subscriber!([f32]), None),
+            Kind::Query => InPort::Query(subscriber!(SketchQuery), rt.output(name)?),
+        })
+    }
+
+    /// Publishes every sample that came over the link, oldest first, each on this host's clock
+    /// (`offset_ns`: the sender's clock minus ours; `None` before the first estimate, when the
+    /// stamps stay on the sender's clock). Returns how many were published; a sample refused
+    /// (too large) is dropped with the error, the rest are still published.
+    pub(crate) fn publish(
+        &mut self,
+        rt: &Runtime,
+        name: &'static str,
+        offset_ns: Option<i64>,
+    ) -> anyhow::Result<usize> {
+        let restamp = |h: &Header| {
+            let mut h = *h;
+            if let Some(o) = offset_ns {
+                to_local_clock(&mut h, o);
+            }
+            h
         };
-        let ((name, _), from) = &ins[i];
-        let port = &mut ports[i];
-        let result = wire::decode(&frame, port.elem())
-            .map_err(anyhow::Error::from)
-            .and_then(|(mut header, payload)| {
-                // Without an estimate yet the stamps stay on the sender's clock; the first
-                // pong comes within a round trip of the link being up.
-                if let Some(o) = offset_of(peers, from) {
-                    wire::to_local_clock(&mut header, o.offset_ns);
+        let mut published = 0;
+        let mut refused = None;
+        macro_rules! slices {
+            ($link:expr, $slot:expr, $elem:ty) => {
+                while let Some(s) = $link.receive().map_err(|e| anyhow!("receive: {e:?}"))? {
+                    let n = s.payload().len();
+                    if n * std::mem::size_of::<$elem>() > MAX_PAYLOAD {
+                        refused = Some(anyhow!(
+                            "a payload of {} bytes, over the {MAX_PAYLOAD}-byte limit",
+                            n * std::mem::size_of::<$elem>()
+                        ));
+                        continue;
+                    }
+                    if $slot.as_ref().is_none_or(|(_, cap)| *cap < n) {
+                        *$slot = None;
+                        *$slot = Some((rt.slice_output::<$elem>(name, n)?, n));
+                    }
+                    let (out, _) = $slot.as_ref().expect("made above");
+                    let mut sample = out
+                        .publisher
+                        .loan_slice_uninit(n)
+                        .map_err(|e| anyhow!("loan: {e:?}"))?;
+                    *sample.user_header_mut() = restamp(s.user_header());
+                    sample
+                        .write_from_slice(s.payload())
+                        .send()
+                        .map_err(|e| anyhow!("send: {e:?}"))?;
+                    out.notify()?;
+                    published += 1;
                 }
-                port.publish(&rt, name, header, payload)
-            });
-        if let Err(e) = result {
-            refused += 1;
-            log!(
-                node,
-                "{name} from host {from}: dropped ({e:#}); {refused} so far"
-            );
+            };
+        }
+        match self {
+            InPort::Bytes(link, slot) => slices!(link, slot, u8),
+            InPort::Floats(link, slot) => slices!(link, slot, f32),
+            InPort::Query(link, out) => {
+                while let Some(s) = link.receive().map_err(|e| anyhow!("receive: {e:?}"))? {
+                    // Every bit pattern is a valid SketchQuery (integers, floats, bytes); the
+                    // sketch encoder checks the counts of every query it reads.
+                    let mut sample = out
+                        .publisher
+                        .loan_uninit()
+                        .map_err(|e| anyhow!("loan: {e:?}"))?
+                        .write_payload(*s.payload());
+                    *sample.user_header_mut() = restamp(s.user_header());
+                    sample.send().map_err(|e| anyhow!("send: {e:?}"))?;
+                    out.notify()?;
+                    published += 1;
+                }
+            }
+        }
+        match refused {
+            Some(e) => Err(e),
+            None => Ok(published),
         }
     }
 }

@@ -1,4 +1,4 @@
-//! The link between the bridges: each pings its peers ten times a second and answers their
+//! The bridges' pings: each pings its peers ten times a second and answers their
 //! pings at once; a pong gives one round trip for that peer's clock offset ([`crate::clock`]) and
 //! names the instance of the peer's bridge that answered. [`Health`] turns the answers into log
 //! lines: a peer silent for a while, back again, or restarted.
