@@ -110,8 +110,8 @@ for r in j("ipc.json"):
     size = f"{b / 2**20:.1f} MiB" if b >= 2**20 else f"{b / 2**10:.0f} KiB" if b >= 2**10 else f"{b} B"
     print(f"| {size} | {r['ours_p50_us']:.1f} | {r['ours_p99_us']:.1f} | {r['socket_p50_us']:.1f} | {r['socket_p99_us']:.1f} | {r['socket_p50_us'] / r['ours_p50_us']:.1f}× |")
 
-print("\n## Across two hosts: an Fc-sized message over the bridge, beside shared memory\n")
-print("Publisher on host a to subscriber on host b: both bridges, Zenoh over TCP on a veth pair between two network namespaces of this machine (one clock times both ends), one message in flight; beside it the same size in shared memory between two processes of one host, in the same run (300 timed hops each after 10 warm-up).\n")
+print("\n## Across two hosts: an Fc-sized message through the link tunnel, beside shared memory\n")
+print("Publisher on host a to subscriber on host b: both bridges and iceoryx2's link tunnel between them, Zenoh over TCP on a veth pair between two network namespaces of this machine (one clock times both ends), one message in flight; beside it the same size in shared memory between two processes of one host, in the same run (300 timed hops each after 10 warm-up).\n")
 print("```sh\nsudo sketchgrasp bench ipc --across-hosts --samples 300\n```\n")
 if (out / "hosts.stdout").exists():
     print(ran("hosts") + "\n")

@@ -717,7 +717,7 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         let hops = latency::hop_table(results.iter().map(|r| &r.header));
         print!("\n{}", latency::format_table("hop (ms)", &hops));
         println!(
-            "image/features crossed from host a to host b over Zenoh (TCP); so did camera/frame (to the executor), and sketch/query from b to a. Host a's stamps were moved onto host b's clock: {offset}; hops that cross carry that uncertainty."
+            "image/features crossed from host a to host b through iceoryx2's link tunnel over Zenoh (TCP); so did camera/frame (to the executor), and sketch/query from b to a. Host a's stamps were moved onto host b's clock: {offset}; hops that cross carry that uncertainty."
         );
     }
     let hits = results.iter().filter(|r| r.hit).count();

@@ -2,9 +2,9 @@
 //! network namespaces joined by a veth pair stand for the two computers: host a runs the camera
 //! and the image encoder, host b the sketch source, sketch encoder, detector and executor; each
 //! has its own iceoryx2 prefix and launcher (`sketchgrasp launch FILE --host a|b`), and the
-//! topics that cross go through each host's bridge over Zenoh on TCP. This process watches
-//! host b's outcomes, as the one-host demo does, and removes everything it made on exit, also
-//! on Ctrl-C.
+//! topics that cross go through each host's bridge and the link tunnel (Zenoh on TCP). This
+//! process watches host b's outcomes, as the one-host demo does, and removes everything it made
+//! on exit, also on Ctrl-C.
 
 use std::collections::BTreeSet;
 use std::io::BufRead;

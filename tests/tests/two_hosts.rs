@@ -2,8 +2,8 @@
 //! image encoder launched in one (`launch FILE --host a`), the sketch source, sketch encoder,
 //! detector and executor in the other (`--host b`), each host with its own iceoryx2 prefix, the
 //! topics that cross (camera/frame, image/features one way, sketch/query the other) through each
-//! host's bridge over Zenoh on TCP. Needs root (`ip netns`); CI runs as root, elsewhere the tests
-//! say they were skipped.
+//! host's bridge and the link tunnel (Zenoh on TCP). Needs root (`ip netns`); CI runs as root,
+//! elsewhere the tests say they were skipped.
 //!
 //! The outcomes of the split run equal the one-host run's, frame by frame (same seed, lock-step).
 //! With the link cut for 2 s mid-run, host b's bridge logs the loss and the return, and outcomes

@@ -2,7 +2,7 @@
 //! subscriber on host b, against the same size in shared memory on one host, in one run.
 //!
 //! The two hosts are network namespaces joined by a veth pair. Each runs its bridge as the
-//! two-host graph does (`demo --service bridge`, Zenoh over TCP). This process publishes
+//! two-host graph does (`demo --service bridge`: the link tunnel, Zenoh over TCP). This process publishes
 //! `image/features` on host a's prefix, stamping CLOCK_MONOTONIC into the payload's first eight
 //! bytes right before `send()`, and takes the sample on host b's prefix: the one-way time,
 //! publisher to subscriber, through both bridges and the link. Both namespaces share this
@@ -211,7 +211,7 @@ pub fn run(args: &super::ipc::Args) -> Result<()> {
         socket[0], socket[1]
     );
     println!(
-        "  across hosts (bridge, Zenoh, veth)   {:>9.1} / {:>9.1} µs",
+        "  across hosts (tunnel, Zenoh, veth)   {:>9.1} / {:>9.1} µs",
         cross[0], cross[1]
     );
     println!(
