@@ -115,6 +115,14 @@ fn zenoh_config(args: &Args, token: &str, dictionary: &Path) -> anyhow::Result<z
     set(&mut config, "transport/auth/usrpwd", auth)?;
     let retry = json!({"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5});
     set(&mut config, "connect/retry", retry)?;
+    // Lossless: the tunnel's frames wait for room in a full queue instead of being dropped
+    // (Zenoh's default for a put); while the link is down the forwarding waits, and resumes
+    // when it is back.
+    let lossless = json!([{
+        "key_exprs": ["iox2/v1/channel/**"],
+        "config": {"congestion_control": "block"},
+    }]);
+    set(&mut config, "qos/publication", lossless)?;
     Ok(config)
 }
 
@@ -167,10 +175,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .collect(),
     ));
     let stop = Arc::new(AtomicBool::new(false));
-    let _clock = start_clock(&session, &args, peers.clone())?;
 
-    // The link services first, then the tunnel: its first discovery finds them, so both
-    // sides' channels are open before the first ping is answered.
+    // The link services first, then the tunnel, then the clock: the tunnel's first discovery
+    // finds the services and opens their channels (declares their Zenoh subscribers) before
+    // this bridge answers a ping. A peer is ready once we answer, so nothing it sends after
+    // that finds our side of a channel missing.
     let rt = Runtime::new(&args.common.prefix, &me)?;
     let outs = outs
         .iter()
@@ -182,6 +191,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .collect::<anyhow::Result<Vec<_>>>()?;
     let mut tunnel = Tunnel::open(&session, &args.common.prefix, &format!("{me}-link"), &me)?;
     tunnel.discover();
+    let _clock = start_clock(&session, &args, peers.clone())?;
     let wake_service = format!("{me}/link-wake");
     let wake = rt
         .node()
