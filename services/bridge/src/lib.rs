@@ -31,7 +31,6 @@ use sketchgrasp_service_runtime::{log, CommonArgs, Flow, Runtime, Wake};
 use zenoh::Wait;
 
 use peers::{offset_of, start_clock, Health, Peer, Peers, PING_EVERY};
-pub use ports::MAX_PAYLOAD;
 use ports::{topic, InPort, OutPort};
 pub use token::read_token;
 use token::Dictionary;
@@ -192,20 +191,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut tunnel = Tunnel::open(&session, &args.common.prefix, &format!("{me}-link"), &me)?;
     tunnel.discover();
     let _clock = start_clock(&session, &args, peers.clone())?;
-    let wake_service = format!("{me}/link-wake");
-    let wake = rt
-        .node()
-        .service_builder(
-            &iceoryx2::prelude::ServiceName::new(&wake_service)
-                .map_err(|e| anyhow!("service {wake_service}: {e:?}"))?,
-        )
-        .event()
-        .open_or_create()
-        .map_err(|e| anyhow!("service {wake_service}: {e:?}"))?
-        .listener_builder()
-        .create()
-        .map_err(|e| anyhow!("listener on {wake_service}: {e:?}"))?;
-    let wake_thread = tunnel.relay_wakes(&args.common.prefix, &wake_service, stop.clone())?;
+    let (wake, wake_thread) = tunnel.relay_wakes(
+        rt.node(),
+        &args.common.prefix,
+        &format!("{me}/link-wake"),
+        stop.clone(),
+    )?;
 
     let mut attachments: Vec<_> = outs.iter().map(OutPort::attach).collect();
     attachments.push(sketchgrasp_service_runtime::Attach {

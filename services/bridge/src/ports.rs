@@ -16,7 +16,7 @@ use crate::tunnel::link_service;
 
 /// The largest payload taken from the link: far above Fc at 1280×720 (about 7 MB), far below
 /// what would hurt to publish.
-pub const MAX_PAYLOAD: usize = 64 << 20;
+pub(crate) const MAX_PAYLOAD: usize = 64 << 20;
 /// How a topic's payload is laid out, for the ports and the size checks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Kind {

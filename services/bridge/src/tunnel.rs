@@ -125,30 +125,48 @@ impl Tunnel {
     }
 
     /// Relays the link's wake (the carrier's: a frame or an offer came) into the ipc event
-    /// service `wake_service` in `prefix`, which the bridge's loop waits on.
+    /// service `wake_service` in `prefix`, from a thread; returns the listener the bridge's
+    /// loop waits on (on `node`) and the thread, which ends once `stop` is set.
     pub(crate) fn relay_wakes(
         &mut self,
+        node: &Node<ipc::Service>,
         prefix: &str,
         wake_service: &str,
         stop: Arc<AtomicBool>,
-    ) -> anyhow::Result<std::thread::JoinHandle<()>> {
-        let listener = self
+    ) -> anyhow::Result<(Listener<ipc::Service>, std::thread::JoinHandle<()>)> {
+        let link_wake = self
             .link
             .listener()
             .map_err(|e| anyhow!("the link's wake: {e:?}"))?;
         let config = config_for_prefix(prefix)?;
         let service =
             ServiceName::new(wake_service).map_err(|e| anyhow!("service {wake_service}: {e:?}"))?;
+        let listener = wake_event(node, &service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("listener on {wake_service}: {e:?}"))?;
         let me = self.me.clone();
-        std::thread::Builder::new()
+        let thread = std::thread::Builder::new()
             .name("bridge-wake".into())
             .spawn(move || {
-                if let Err(e) = relay(&listener, &config, &service, &stop) {
+                if let Err(e) = relay(&link_wake, &config, &service, &stop) {
                     log!(me, "error: relaying the link's wakes: {e:#}; inbound topics wait for the next tick");
                 }
             })
-            .context("starting the wake thread")
+            .context("starting the wake thread")?;
+        Ok((listener, thread))
     }
+}
+
+/// The ipc event service the link's wakes are relayed into.
+fn wake_event(
+    node: &Node<ipc::Service>,
+    service: &ServiceName,
+) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+    node.service_builder(service)
+        .event()
+        .open_or_create()
+        .map_err(|e| anyhow!("service {}: {e:?}", service.as_str()))
 }
 
 fn relay(
@@ -161,11 +179,7 @@ fn relay(
         .config(config)
         .create::<ipc::Service>()
         .map_err(|e| anyhow!("node: {e:?}"))?;
-    let notifier = node
-        .service_builder(service)
-        .event()
-        .open_or_create()
-        .map_err(|e| anyhow!("service: {e:?}"))?
+    let notifier = wake_event(&node, service)?
         .notifier_builder()
         .create()
         .map_err(|e| anyhow!("notifier: {e:?}"))?;
