@@ -2,25 +2,11 @@
 //! Winograd F(4×4, 3×3) and by im2col + GEMM in the same run (median of 7 after a warm-up):
 //! `cargo run --release -p sketchgrasp-model --example conv_algos -- THREADS`.
 
-use sketchgrasp_model::ops::{par_threads, Conv2d, Conv2dParams, ConvAlgo, Epilogue};
+use sketchgrasp_model::ops::{Conv2d, Conv2dParams, ConvAlgo, Epilogue};
 use sketchgrasp_model::{Nhwc, Tensor};
-use std::time::Instant;
-
-fn median_ms(conv: &Conv2d, x: &Tensor, out: &mut Tensor, threads: usize) -> f64 {
-    let par = par_threads(threads);
-    conv.forward(x.view(), out.view_mut(), Epilogue::NONE, par)
-        .expect("shapes match");
-    let mut ts: Vec<f64> = (0..7)
-        .map(|_| {
-            let t = Instant::now();
-            conv.forward(x.view(), out.view_mut(), Epilogue::NONE, par)
-                .expect("shapes match");
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    ts.sort_by(f64::total_cmp);
-    ts[3]
-}
+#[path = "common/timing.rs"]
+mod timing;
+use timing::median_ms;
 
 fn main() {
     let threads: usize = std::env::args()
@@ -52,8 +38,8 @@ fn main() {
             .with_algo(ConvAlgo::Im2col)
             .expect("always fits");
         let mut out = Tensor::zeros(wino.output_shape(x.shape()).expect("fits"));
-        let a = median_ms(&wino, &x, &mut out, threads);
-        let b = median_ms(&plain, &x, &mut out, threads);
+        let a = median_ms(&wino, &x, &mut out, Epilogue::NONE, threads);
+        let b = median_ms(&plain, &x, &mut out, Epilogue::NONE, threads);
         println!(
             "| {what} | {n}×{h}×{w}×{c}, dilation {d} | {a:.2} | {b:.2} | {:.2}× |",
             b / a

@@ -7,7 +7,16 @@
 /// FMA), so the results are too.
 #[macro_export]
 macro_rules! vectorised {
-    ($f:ident($($arg:expr),* $(,)?)) => {{
+    // A function generic over its vector width: `f::<WIDE, MEDIUM>(..)` runs `f::<WIDE>` on
+    // AVX-512 and `f::<MEDIUM>` on AVX2 and the baseline.
+    ($f:ident::<$wide:ident, $medium:ident>($($arg:expr),* $(,)?)) => {
+        $crate::vectorised!(@on $f::<$wide>($($arg),*), $f::<$medium>($($arg),*))
+    };
+    ($f:ident($($arg:expr),* $(,)?)) => {
+        $crate::vectorised!(@on $f($($arg),*), $f($($arg),*))
+    };
+    // `$wide` compiled for AVX-512, `$medium` for AVX2 and for the baseline.
+    (@on $wide:expr, $medium:expr) => {{
         #[cfg(target_arch = "x86_64")]
         {
             #[target_feature(enable = "avx512f")]
@@ -20,17 +29,17 @@ macro_rules! vectorised {
             }
             if std::arch::is_x86_feature_detected!("avx512f") {
                 // SAFETY: the CPU has AVX-512F (checked just above).
-                unsafe { wide(#[inline(always)] || $f($($arg),*)) }
+                unsafe { wide(#[inline(always)] || $wide) }
             } else if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU has AVX2 (checked just above).
-                unsafe { medium(#[inline(always)] || $f($($arg),*)) }
+                unsafe { medium(#[inline(always)] || $medium) }
             } else {
-                $f($($arg),*)
+                $medium
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
-            $f($($arg),*)
+            $medium
         }
     }};
 }

@@ -302,6 +302,28 @@ impl Trunk {
         Ok(self)
     }
 
+    /// The same trunk with every GEMM on faer rather than this CPU's packed kernel: what the
+    /// kernel gains (`bench trunk`).
+    pub fn with_faer_gemm(mut self) -> Self {
+        let convs = self
+            .blocks
+            .iter_mut()
+            .flat_map(|b| b.convs.iter_mut().chain(b.downsample.as_mut()));
+        for nc in std::iter::once(&mut self.stem).chain(convs) {
+            nc.conv = nc.conv.clone().with_faer_gemm();
+        }
+        self
+    }
+
+    /// Whether any of its convolutions runs on this CPU's packed GEMM kernel.
+    pub fn packed_gemm(&self) -> bool {
+        let mut convs = self
+            .blocks
+            .iter()
+            .flat_map(|b| b.convs.iter().chain(b.downsample.as_ref()));
+        self.stem.conv.packed_gemm() || convs.any(|nc| nc.conv.packed_gemm())
+    }
+
     pub fn config(&self) -> &TrunkConfig {
         &self.config
     }

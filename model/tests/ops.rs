@@ -19,7 +19,12 @@ fn check_conv(p: Conv2dParams, n: usize, h: usize, w: usize, seed: u64) {
     let weight = uniform(&mut r, p.weight_len());
     let bias = uniform(&mut r, p.out_channels);
     let chosen = Conv2d::new(p, &weight, Some(&bias), None).unwrap();
-    for algo in [ConvAlgo::Gemm1x1, ConvAlgo::Im2col, ConvAlgo::Winograd] {
+    for algo in [
+        ConvAlgo::Gemm1x1,
+        ConvAlgo::Strided1x1,
+        ConvAlgo::Im2col,
+        ConvAlgo::Winograd,
+    ] {
         if let Ok(conv) = chosen.clone().with_algo(algo) {
             check_conv_by(&conv, &input, &weight, &bias, seed);
         }
@@ -81,7 +86,7 @@ proptest! {
     #[test]
     fn conv_fast_matches_reference(
         c in prop::sample::select(vec![1usize, 3, 4, 15, 16, 17, 31]),
-        o in prop::sample::select(vec![1usize, 2, 15, 16, 17, 33]),
+        o in prop::sample::select(vec![1usize, 2, 15, 16, 17, 32, 33, 48]),
         k in prop::sample::select(vec![(1usize, 1usize), (3, 3), (2, 2), (5, 5), (7, 7), (1, 3), (3, 1)]),
         stride in 1usize..4,
         pad in 0usize..4,
@@ -153,6 +158,45 @@ fn conv_regression_cases() {
         33,
     ); // dilated
     check_conv(Conv2dParams::new(2, 3, 3).padding(3), 1, 1, 1, 34); // padding > kernel/2
+}
+
+/// The packed GEMM kernel's cases (where this CPU has one): a 1×1 expansion, a strided 1×1
+/// read in place, a strided 3×3 through im2col, and Winograd's GEMMs; each against the
+/// reference and against the same convolution on faer's GEMM.
+#[test]
+fn packed_gemm_convolutions_match_the_reference() {
+    let cases = [
+        (Conv2dParams::new(64, 256, 1), 1, 13, 11),
+        (Conv2dParams::new(32, 128, 1).stride(2), 2, 15, 17),
+        (
+            Conv2dParams::new(16, 128, 3).stride(2).padding(1),
+            1,
+            11,
+            13,
+        ),
+        (Conv2dParams::new(32, 64, 3).padding(1), 2, 19, 21),
+    ];
+    for (i, (p, n, h, w)) in cases.into_iter().enumerate() {
+        check_conv(p, n, h, w, 40 + i as u64);
+        let mut r = rng(50 + i as u64);
+        let weight = uniform(&mut r, p.weight_len());
+        let conv = Conv2d::new(p, &weight, None, None).unwrap();
+        if sketchgrasp_model::ops::gemm::Isa::detect().is_some() {
+            assert!(conv.packed_gemm(), "{p:?} runs on the packed kernel");
+        }
+        let input = random_tensor(&mut r, Nhwc::new(n, h, w, p.in_channels));
+        let os = conv.output_shape(input.shape()).unwrap();
+        let (mut a, mut b) = (Tensor::zeros(os), Tensor::zeros(os));
+        conv.forward(input.view(), a.view_mut(), Epilogue::NONE, par_threads(2))
+            .unwrap();
+        let on_faer = conv.clone().with_faer_gemm();
+        assert!(!on_faer.packed_gemm());
+        on_faer
+            .forward(input.view(), b.view_mut(), Epilogue::NONE, par_threads(2))
+            .unwrap();
+        let e = max_rel_err(a.data(), b.data());
+        assert!(e < 1e-5, "{p:?}: packed against faer, rel err {e}");
+    }
 }
 
 #[test]

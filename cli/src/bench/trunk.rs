@@ -83,6 +83,8 @@ pub fn run(args: Args) -> Result<()> {
     let trunk = build()?;
     // The same weights with the 3×3 convolutions by im2col + GEMM: what Winograd gains.
     let im2col = build()?.with_conv3x3(ConvAlgo::Im2col)?;
+    // And with every GEMM on faer instead of the packed kernels: what those gain.
+    let on_faer = build()?.with_faer_gemm();
 
     let shape = Nhwc::new(1, args.height, args.width, 3);
     let out_shape = trunk.output_shape(shape)?;
@@ -99,11 +101,13 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mut out = Tensor::zeros(out_shape);
     let mut out_im2col = Tensor::zeros(out_shape);
+    let mut out_faer = Tensor::zeros(out_shape);
     for _ in 0..args.warmup {
         trunk.forward_into(input.view(), out.view_mut(), par)?;
         im2col.forward_into(input.view(), out_im2col.view_mut(), par)?;
+        on_faer.forward_into(input.view(), out_faer.view_mut(), par)?;
     }
-    let mut ours_im2col = Vec::new();
+    let (mut ours_im2col, mut ours_faer) = (Vec::new(), Vec::new());
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
     let (mut ours_cpu, mut theirs_cpu) = (Vec::new(), Vec::new());
     for i in 0..args.runs {
@@ -116,6 +120,10 @@ pub fn run(args: Args) -> Result<()> {
         let t0 = Instant::now();
         im2col.forward_into(input.view(), out_im2col.view_mut(), par)?;
         ours_im2col.push(t0.elapsed().as_secs_f64() * 1e3);
+        settle();
+        let t0 = Instant::now();
+        on_faer.forward_into(input.view(), out_faer.view_mut(), par)?;
+        ours_faer.push(t0.elapsed().as_secs_f64() * 1e3);
         if let Some(p) = ort.as_mut() {
             settle();
             let (wall, cpu) = p.run_once()?;
@@ -123,10 +131,11 @@ pub fn run(args: Args) -> Result<()> {
             theirs_cpu.push(cpu);
         }
         eprintln!(
-            "run {}: ours {:.1} ms (3×3 by im2col {:.1} ms){}",
+            "run {}: ours {:.1} ms (3×3 by im2col {:.1} ms, GEMMs on faer {:.1} ms){}",
             i + 1,
             ours[i],
             ours_im2col[i],
+            ours_faer[i],
             theirs
                 .get(i)
                 .map_or(String::new(), |t| format!(", ort {t:.1} ms"))
@@ -134,6 +143,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let ours_ms = median(&ours);
     let im2col_ms = median(&ours_im2col);
+    let faer_ms = median(&ours_faer);
     let mut report = serde_json::json!({
         "model": "resnet50 conv1..layer3",
         "height": args.height,
@@ -149,6 +159,10 @@ pub fn run(args: Args) -> Result<()> {
         "ours_im2col_ms": im2col_ms,
         "winograd_speedup": im2col_ms / ours_ms,
         "winograd_vs_im2col_max_rel_err": max_rel_err(out.data(), out_im2col.data()),
+        "packed_gemm": trunk.packed_gemm(),
+        "ours_faer_gemm_ms": faer_ms,
+        "packed_gemm_speedup": faer_ms / ours_ms,
+        "packed_vs_faer_max_rel_err": max_rel_err(out.data(), out_faer.data()),
     });
     if let Some(p) = ort {
         let ort_out = p.finish(out_shape)?;

@@ -6,11 +6,15 @@
 //! `(H + 2p − d·(k − 1) − 1) / s + 1` (floor), as in PyTorch.
 //!
 //! Fast path ([`ConvAlgo`], chosen once at construction): the output pixels are cut into row blocks;
-//! each block is one GEMM `patch (R × K) · W (K × O)` with `K = kh·kw·C` (a 1×1/1 convolution reads
-//! its input rows in place, anything else gathers an im2col patch into a per-thread scratch buffer),
-//! followed by the epilogue while the block is still in cache. Blocks run in parallel. Folding BN:
+//! each block is one GEMM `patch (R × K) · W (K × O)` with `K = kh·kw·C` (a 1×1 convolution reads
+//! its input pixels in place, anything else gathers an im2col patch into a per-thread scratch
+//! buffer), with the epilogue. Where [`packed_gemm_pays`] the GEMM runs on this CPU's kernel on
+//! weights packed at construction ([`super::gemm`]), which applies the epilogue in registers;
+//! otherwise on faer, the epilogue in a second pass over the block. Blocks run in parallel.
+//! Stride-1 3×3 convolutions go by Winograd ([`super::winograd`]). Folding BN:
 //! `w' = w·γ/√(σ²+ε)`, `b' = (b − μ)·γ/√(σ²+ε) + β`.
 
+use super::gemm::{self, PackedB};
 use super::winograd::{self, WinogradWeights};
 use super::{for_each_block, SyncPtr};
 use crate::tensor::{Nhwc, ShapeError, TensorView, TensorViewMut};
@@ -332,6 +336,9 @@ impl<'a> Epilogue<'a> {
 pub enum ConvAlgo {
     /// 1×1, stride 1, no padding: the input rows are the GEMM's left operand, read in place.
     Gemm1x1,
+    /// 1×1 with a stride, no padding: the GEMM reads the strided input pixels in place, where a
+    /// packed kernel runs ([`super::gemm`]); otherwise as `Im2col`.
+    Strided1x1,
     /// Anything else: im2col patch per row block, then one GEMM.
     Im2col,
     /// 3×3, stride 1 (any padding, the same dilation both ways), 16+ channels in and out:
@@ -346,6 +353,9 @@ impl ConvAlgo {
         if Self::gemm1x1_fits(p) {
             return ConvAlgo::Gemm1x1;
         }
+        if Self::strided1x1_fits(p) {
+            return ConvAlgo::Strided1x1;
+        }
         if Self::winograd_fits(p) && p.in_channels >= 16 && p.out_channels >= 16 {
             ConvAlgo::Winograd
         } else {
@@ -355,6 +365,10 @@ impl ConvAlgo {
 
     fn gemm1x1_fits(p: &Conv2dParams) -> bool {
         p.kernel == [1, 1] && p.stride == [1, 1] && p.padding == [0, 0]
+    }
+
+    fn strided1x1_fits(p: &Conv2dParams) -> bool {
+        p.kernel == [1, 1] && p.padding == [0, 0]
     }
 
     fn winograd_fits(p: &Conv2dParams) -> bool {
@@ -372,6 +386,8 @@ pub struct Conv2d {
     algo: ConvAlgo,
     /// The transformed weights, when the algorithm is Winograd.
     winograd: Option<WinogradWeights>,
+    /// `weight_kxo` packed for this CPU's GEMM kernel, when one applies (not for Winograd).
+    packed: Option<PackedB>,
 }
 
 thread_local! {
@@ -426,6 +442,7 @@ impl Conv2d {
             bias: b,
             algo: ConvAlgo::Im2col,
             winograd: None,
+            packed: None,
         };
         conv.with_algo(ConvAlgo::choose(&params))
     }
@@ -436,6 +453,7 @@ impl Conv2d {
         let p = &self.params;
         let fits = match algo {
             ConvAlgo::Gemm1x1 => ConvAlgo::gemm1x1_fits(p),
+            ConvAlgo::Strided1x1 => ConvAlgo::strided1x1_fits(p),
             ConvAlgo::Im2col => true,
             ConvAlgo::Winograd => ConvAlgo::winograd_fits(p),
         };
@@ -449,8 +467,29 @@ impl Conv2d {
         }
         self.winograd = (algo == ConvAlgo::Winograd)
             .then(|| WinogradWeights::from_kxo(&self.weight_kxo, p.in_channels, p.out_channels));
+        let k_n = self.weight_kxo.len() / p.out_channels;
+        self.packed = (algo != ConvAlgo::Winograd && packed_gemm_pays(k_n, p.out_channels))
+            .then(|| PackedB::new(&self.weight_kxo, k_n, p.out_channels))
+            .flatten();
         self.algo = algo;
         Ok(self)
+    }
+
+    /// The same convolution with its GEMMs on faer rather than this CPU's packed kernel
+    /// ([`super::gemm`]): tests and benchmarks compare the two.
+    pub fn with_faer_gemm(mut self) -> Self {
+        self.packed = None;
+        self.winograd = self.winograd.map(WinogradWeights::without_packed);
+        self
+    }
+
+    /// Whether the GEMMs run on this CPU's packed kernel.
+    pub fn packed_gemm(&self) -> bool {
+        self.packed.is_some()
+            || self
+                .winograd
+                .as_ref()
+                .is_some_and(WinogradWeights::is_packed)
     }
 
     pub fn params(&self) -> &Conv2dParams {
@@ -528,6 +567,10 @@ impl Conv2d {
         let block = block_rows(rows, k_n, par.degree());
         let blocks = rows.div_ceil(block);
         let out = SyncPtr(output.data_mut().as_mut_ptr());
+        if let Some(packed) = &self.packed {
+            self.forward_packed(packed, input, os, out, epilogue, block, par);
+            return Ok(());
+        }
         let rhs = MatRef::from_row_major_slice(&self.weight_kxo, k_n, o_n);
         for_each_block(blocks, par, |b| {
             let r0 = b * block;
@@ -553,7 +596,7 @@ impl Conv2d {
                     );
                 }
                 ConvAlgo::Winograd => unreachable!("computed above"),
-                ConvAlgo::Im2col => SCRATCH.with(|s| {
+                ConvAlgo::Strided1x1 | ConvAlgo::Im2col => SCRATCH.with(|s| {
                     let mut s = s.borrow_mut();
                     if s.len() < len * k_n {
                         s.resize(len * k_n, 0.0);
@@ -579,6 +622,63 @@ impl Conv2d {
             apply_epilogue(dst, &self.bias, res, epilogue.relu);
         });
         Ok(())
+    }
+
+    /// The fast path on this CPU's packed GEMM kernel: the epilogue is applied as each register
+    /// tile is stored, and 1×1 convolutions read their input pixels in place.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_packed(
+        &self,
+        packed: &PackedB,
+        input: TensorView<'_>,
+        os: Nhwc,
+        out: SyncPtr,
+        epilogue: Epilogue<'_>,
+        block: usize,
+        par: Par,
+    ) {
+        let (rows, o_n, is) = (os.rows(), os.c, input.shape());
+        let k_n = packed.k();
+        let data = input.data();
+        let [sy, sx] = self.params.stride;
+        for_each_block(rows.div_ceil(block), par, |b| {
+            let r0 = b * block;
+            let len = block.min(rows - r0);
+            // SAFETY: block `b` owns output rows r0..r0+len (disjoint from every other block, in
+            // bounds: the output holds rows·O floats, checked by the caller), the residual has
+            // the output's shape (checked), and each row pointer below has K floats after it.
+            unsafe {
+                let c = out.offset(r0 * o_n).0;
+                let epi = gemm::Epilogue {
+                    bias: Some(&self.bias),
+                    residual: epilogue.residual.map(|r| r.data().as_ptr().add(r0 * o_n)),
+                    relu: epilogue.relu,
+                };
+                match self.algo {
+                    ConvAlgo::Gemm1x1 => {
+                        packed.run(len, |i| data.as_ptr().add((r0 + i) * is.c), c, epi);
+                    }
+                    ConvAlgo::Strided1x1 => {
+                        let pixel = |i: usize| {
+                            let r = r0 + i;
+                            let (ox, oy, n) = (r % os.w, (r / os.w) % os.h, r / (os.w * os.h));
+                            data.as_ptr().add(is.index(n, oy * sy, ox * sx, 0))
+                        };
+                        packed.run(len, pixel, c, epi);
+                    }
+                    ConvAlgo::Im2col => SCRATCH.with(|s| {
+                        let mut s = s.borrow_mut();
+                        if s.len() < len * k_n {
+                            s.resize(len * k_n, 0.0);
+                        }
+                        let patch = &mut s[..len * k_n];
+                        self.im2col(input, os, r0, len, patch);
+                        packed.run(len, |i| patch.as_ptr().add(i * k_n), c, epi);
+                    }),
+                    ConvAlgo::Winograd => unreachable!("Winograd has no packed B"),
+                }
+            }
+        });
     }
 
     /// Gathers the receptive fields of output rows `r0..r0+len` into `patch` (`len × K`).
@@ -684,6 +784,15 @@ fn apply_epilogue(dst: &mut [f32], bias: &[f32], res: Option<&[f32]>, relu: bool
             }
         }
     }
+}
+
+/// Whether a `K × N` GEMM (not Winograd's) runs on the packed kernel rather than faer's: the
+/// kernel's gain is the epilogue's pass over the output that it saves, worth most when `K` is
+/// small beside `N`. By the ResNet-50 layers at 640×480 (`examples/trunk_layers.rs`): faster
+/// from `N = 128` where `N ≥ K/2` (1×1 expansions, downsamples), slower on the stem (`N = 64`)
+/// and on 512 → 128.
+fn packed_gemm_pays(k: usize, n: usize) -> bool {
+    n >= 128 && 2 * n >= k
 }
 
 /// Rows per GEMM block: enough to amortise packing the weights, small enough for the patch to stay

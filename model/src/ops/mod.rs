@@ -6,6 +6,7 @@
 //! unless the caller `install`s its own). [`par_threads`] makes one from a thread count.
 
 pub mod conv;
+pub mod gemm;
 pub mod linear;
 pub mod pool;
 pub mod winograd;
@@ -61,6 +62,15 @@ unsafe impl Send for SyncPtr {}
 unsafe impl Sync for SyncPtr {}
 
 impl SyncPtr {
+    /// The pointer `n` floats on.
+    ///
+    /// # Safety
+    /// As `pointer::add`: the result must stay within the original allocation.
+    pub(crate) unsafe fn offset(self, n: usize) -> Self {
+        // SAFETY: guaranteed by the caller.
+        Self(unsafe { self.0.add(n) })
+    }
+
     /// The sub-slice `start..start + len`.
     ///
     /// # Safety

@@ -4,20 +4,28 @@
 //! `d`) is the same on its dilated grid: a tile's 6×6 inputs and 4×4 outputs are `d` pixels
 //! apart. The input transform reads NHWC rows in place (zeros outside the image); the output
 //! transform adds the bias, the residual and the ReLU as it writes.
+//!
+//! With this CPU's packed GEMM kernel ([`super::gemm`], the `U[ξ]` packed once), blocks are small
+//! enough for their `V` and `M` to stay in cache, and each runs whole on one thread
+//! (`forward_cached`); on faer, which packs the weights on every call, blocks are large and each
+//! phase is split across the threads. Both compute the same values in the same order.
 
 use std::cell::RefCell;
 
 use faer::mat::{MatMut, MatRef};
 use faer::{Accum, Par};
 
+use super::gemm::{Epilogue, PackedB};
 use super::{for_each_block, SyncPtr};
 use crate::tensor::{Nhwc, TensorView};
 
 /// Output tile side (m) and input tile side (m + 2).
 const M: usize = 4;
 const T6: usize = 6;
-/// Channels per vector step of the transforms.
-const L: usize = 8;
+/// Channels per vector step of the transforms, per vector unit: one AVX-512 or two AVX2
+/// vectors (16 on AVX-512 ran the transforms 1.2-1.7× faster than 8).
+const L_WIDE: usize = 16;
+const L_MEDIUM: usize = 8;
 
 /// `G`: the weight transform.
 const G: [[f64; 3]; 6] = [
@@ -33,6 +41,8 @@ const G: [[f64; 3]; 6] = [
 #[derive(Clone, Debug)]
 pub struct WinogradWeights {
     u: Vec<f32>,
+    /// Each `U[ξ]` packed for this CPU's GEMM kernel, when one applies.
+    packed: Option<Vec<PackedB>>,
     c_n: usize,
     o_n: usize,
 }
@@ -61,7 +71,27 @@ impl WinogradWeights {
                 }
             }
         }
-        Self { u, c_n, o_n }
+        let packed = (0..36)
+            .map(|xi| PackedB::new(&u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n))
+            .collect();
+        Self {
+            u,
+            packed,
+            c_n,
+            o_n,
+        }
+    }
+}
+
+impl WinogradWeights {
+    /// The same weights with the 36 GEMMs on faer (tests and benchmarks compare the two).
+    pub(crate) fn without_packed(mut self) -> Self {
+        self.packed = None;
+        self
+    }
+
+    pub(crate) fn is_packed(&self) -> bool {
+        self.packed.is_some()
     }
 }
 
@@ -146,7 +176,6 @@ pub(crate) fn forward(
     let tiling = Tiling::new(os, dilation, padding);
     let tiles = tiling.count();
     let (c_n, o_n) = (w.c_n, w.o_n);
-    let block = block_tiles(c_n, o_n, tiles);
     let epi = Epi {
         bias,
         residual,
@@ -154,6 +183,11 @@ pub(crate) fn forward(
         out: SyncPtr(output.as_mut_ptr()),
         out_len: output.len(),
     };
+    if let Some(packed) = &w.packed {
+        forward_cached(packed, &tiling, input, c_n, o_n, &epi, par);
+        return;
+    }
+    let block = block_tiles(c_n, o_n, tiles);
     // Taken out of the thread's slot for the call, not borrowed: while this thread waits for the
     // phases below, rayon may run another convolution on it, which then makes its own.
     let mut scratch = SCRATCH.with(RefCell::take);
@@ -169,7 +203,14 @@ pub(crate) fn forward(
             let range = |k: usize| (k * chunk, len.min((k + 1) * chunk));
             for_each_block(chunks, par, |k| {
                 let (a, b) = range(k);
-                crate::vectorised!(input_transform(&tiling, input, t0, len, a..b, v));
+                crate::vectorised!(input_transform::<L_WIDE, L_MEDIUM>(
+                    &tiling,
+                    input,
+                    t0,
+                    len,
+                    a..b,
+                    v
+                ));
             });
             for_each_block(36, par, |xi| {
                 // SAFETY: V is written (above) and read here in turn; each ξ's slices of V, U and
@@ -180,6 +221,18 @@ pub(crate) fn forward(
                         m.slice(xi * len * o_n, len * o_n),
                     )
                 };
+                if let Some(packed) = &w.packed {
+                    // SAFETY: V[ξ]'s rows hold C floats each, M[ξ] holds len·O (the slices above).
+                    unsafe {
+                        packed[xi].run(
+                            len,
+                            |t| vx.as_ptr().add(t * c_n),
+                            mx.as_mut_ptr(),
+                            Epilogue::NONE,
+                        );
+                    }
+                    return;
+                }
                 let lhs = MatRef::from_row_major_slice(vx, len, c_n);
                 let rhs =
                     MatRef::from_row_major_slice(&w.u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n);
@@ -190,11 +243,78 @@ pub(crate) fn forward(
             let mref = unsafe { &*m.slice(0, 36 * len * o_n) };
             for_each_block(chunks, par, |k| {
                 let (a, b) = range(k);
-                crate::vectorised!(output_transform(&tiling, mref, t0, len, a..b, o_n, &epi));
+                crate::vectorised!(output_transform::<L_WIDE, L_MEDIUM>(
+                    &tiling,
+                    mref,
+                    t0,
+                    len,
+                    a..b,
+                    o_n,
+                    &epi
+                ));
             });
         }
     }
     SCRATCH.with(|slot| slot.replace(scratch));
+}
+
+/// Tiles per block when each block runs whole on one thread: `V` and `M` together about 2 MiB
+/// (1, 4 and 8 MiB measured slower on ResNet-50's layers), at least two blocks per thread.
+fn cached_block_tiles(c_n: usize, o_n: usize, tiles: usize, threads: usize) -> usize {
+    let by_size = ((1 << 19) / (36 * (c_n + o_n))).max(8);
+    by_size.min(tiles.div_ceil(2 * threads)).max(1)
+}
+
+/// Winograd with the packed GEMM kernel: no weights are packed per call, so blocks can be small
+/// enough for `V` and `M` to stay in cache, and each runs whole (input transform, 36 GEMMs,
+/// output transform) on one thread.
+fn forward_cached(
+    packed: &[PackedB],
+    tiling: &Tiling,
+    input: TensorView<'_>,
+    c_n: usize,
+    o_n: usize,
+    epi: &Epi<'_>,
+    par: Par,
+) {
+    let tiles = tiling.count();
+    let block = cached_block_tiles(c_n, o_n, tiles, par.degree());
+    for_each_block(tiles.div_ceil(block), par, |b| {
+        let t0 = b * block;
+        let len = block.min(tiles - t0);
+        // Taken out of the thread's slot, not borrowed (see `forward`).
+        let mut s = SCRATCH.with(RefCell::take);
+        s.v.resize(36 * block * c_n, 0.0);
+        s.m.resize(36 * block * o_n, 0.0);
+        let v = SyncPtr(s.v.as_mut_ptr());
+        crate::vectorised!(input_transform::<L_WIDE, L_MEDIUM>(
+            tiling,
+            input,
+            t0,
+            len,
+            0..len,
+            v
+        ));
+        for (xi, u) in packed.iter().enumerate() {
+            // SAFETY: V[ξ] holds len rows of C floats, M[ξ] len·O floats, both this thread's.
+            unsafe {
+                let vx = s.v.as_ptr().add(xi * len * c_n);
+                let mx = s.m.as_mut_ptr().add(xi * len * o_n);
+                u.run(len, |t| vx.add(t * c_n), mx, Epilogue::NONE);
+            }
+        }
+        let m = &s.m[..36 * len * o_n];
+        crate::vectorised!(output_transform::<L_WIDE, L_MEDIUM>(
+            tiling,
+            m,
+            t0,
+            len,
+            0..len,
+            o_n,
+            epi
+        ));
+        SCRATCH.with(|slot| slot.replace(s));
+    });
 }
 
 /// What the output transform adds, and where it writes: blocks write through a shared pointer
@@ -209,13 +329,13 @@ struct Epi<'a> {
 
 /// `L` values from `at`: a fixed-size copy (vector moves, not a `memmove` call).
 #[inline(always)]
-fn lanes_at(data: &[f32], at: usize) -> [f32; L] {
+fn lanes_at<const L: usize>(data: &[f32], at: usize) -> [f32; L] {
     data[at..at + L].try_into().expect("L values")
 }
 
 /// `lanes <= L` values from `at`, zeros after them.
 #[inline(always)]
-fn padded(data: &[f32], at: usize, lanes: usize) -> [f32; L] {
+fn padded<const L: usize>(data: &[f32], at: usize, lanes: usize) -> [f32; L] {
     if lanes == L {
         return lanes_at(data, at);
     }
@@ -225,14 +345,14 @@ fn padded(data: &[f32], at: usize, lanes: usize) -> [f32; L] {
 }
 
 #[inline(always)]
-fn store_lanes(dst: &mut [f32], v: &[f32; L]) {
+fn store_lanes<const L: usize>(dst: &mut [f32], v: &[f32; L]) {
     let dst: &mut [f32; L] = dst.try_into().expect("L values");
     *dst = *v;
 }
 
 /// `y = Bᵀ x` for six `L`-channel vectors (`x[j]` the j-th).
 #[inline(always)]
-fn bt6(x: &[[f32; L]; 6], y: &mut [[f32; L]; 6]) {
+fn bt6<const L: usize>(x: &[[f32; L]; 6], y: &mut [[f32; L]; 6]) {
     for l in 0..L {
         let [d0, d1, d2, d3, d4, d5] = [x[0][l], x[1][l], x[2][l], x[3][l], x[4][l], x[5][l]];
         y[0][l] = 4.0 * d0 - 5.0 * d2 + d4;
@@ -246,7 +366,7 @@ fn bt6(x: &[[f32; L]; 6], y: &mut [[f32; L]; 6]) {
 
 /// `y = Aᵀ x` for six `L`-channel vectors.
 #[inline(always)]
-fn at6(x: &[[f32; L]; 6], y: &mut [[f32; L]; 4]) {
+fn at6<const L: usize>(x: &[[f32; L]; 6], y: &mut [[f32; L]; 4]) {
     for l in 0..L {
         let [m0, m1, m2, m3, m4, m5] = [x[0][l], x[1][l], x[2][l], x[3][l], x[4][l], x[5][l]];
         let (a, b) = (m1 + m2, m1 - m2);
@@ -261,7 +381,7 @@ fn at6(x: &[[f32; L]; 6], y: &mut [[f32; L]; 4]) {
 /// `V[ξ][t][c] = (Bᵀ d B)[ξ]` for tiles `tiles` of the block at `t0`, `d` the tile's 6×6
 /// inputs of channel `c`.
 #[inline(always)]
-fn input_transform(
+fn input_transform<const L: usize>(
     tiling: &Tiling,
     input: TensorView<'_>,
     t0: usize,
@@ -326,7 +446,7 @@ fn input_transform(
 /// The 4×4 outputs of each tile from `M[ξ][t][o]`: `Aᵀ M A`, then the bias, residual and ReLU,
 /// written where the tile's pixels are inside the image.
 #[inline(always)]
-fn output_transform(
+fn output_transform<const L: usize>(
     tiling: &Tiling,
     m: &[f32],
     t0: usize,
@@ -345,7 +465,7 @@ fn output_transform(
         let (n, oy0, ox0) = tiling.origin(t0 + t);
         for o0 in (0..o_n).step_by(L) {
             let lanes = L.min(o_n - o0);
-            let bias = padded(epi.bias, o0, lanes);
+            let bias: [f32; L] = padded(epi.bias, o0, lanes);
             for i in 0..T6 {
                 for (j, xv) in x.iter_mut().enumerate() {
                     *xv = padded(m, ((i * 6 + j) * len + t) * o_n + o0, lanes);
@@ -376,7 +496,7 @@ fn output_transform(
                         val[l] = yv[l] + bias[l];
                     }
                     if let Some(r) = epi.residual {
-                        let r = padded(r, at, lanes);
+                        let r: [f32; L] = padded(r, at, lanes);
                         for l in 0..L {
                             val[l] += r[l];
                         }
@@ -420,6 +540,8 @@ mod tests {
 
     /// The explicit formulas of [`bt6`] and [`at6`] are `Bᵀ` and `Aᵀ`, and with `G` they
     /// compute the 1-D correlation F(4, 3): `y = Aᵀ [(G g) ⊙ (Bᵀ d)]`, `y_i = Σ_k g_k d_(i+k)`.
+    const L: usize = L_MEDIUM;
+
     #[test]
     fn the_transforms_compute_a_correlation_of_four_outputs() {
         let d: [f32; 6] = [0.3, -1.2, 2.5, 0.7, -0.4, 1.9];
