@@ -71,16 +71,18 @@ print("by side in one run, not absolute times across runs. History is in git.\n"
 print("## ResNet-50 trunk (conv1..layer3): ours against ONNX Runtime\n")
 print("Seeded random weights, the same input, the two engines interleaved (ours, ORT, ...; one warm-up,")
 print("median of 9). `ratio` = our wall time / ORT's; `cpu_ratio` the same for CPU time; `max_rel_err` =")
-print("max |ours − ORT| / max |ORT|. Ours runs its stride-1 3×3 convolutions by Winograd F(4×4, 3×3);")
-print("`3×3 by im2col` is the same trunk with them by im2col + GEMM, timed in the same loop.\n")
+print("max |ours − ORT| / max |ORT|. Ours runs its stride-1 3×3 convolutions by Winograd F(4×4, 3×3)")
+print("and its GEMMs on this CPU's packed kernel where that pays; timed in the same loop, the same trunk")
+print("with the 3×3 convolutions by im2col + GEMM (`3×3 by im2col`) and with every GEMM on faer")
+print("(`faer GEMM`, which gives the same output bit for bit).\n")
 print("```sh\nsketchgrasp bench trunk --height H --width W --threads T --vs ort --runs 9 --json FILE\n```\n")
 print(ran("trunk") + "\n")
-print("| input | threads | GMAC | ours ms | 3×3 by im2col ms | ORT ms | `ratio` | `cpu_ratio` | `max_rel_err` |")
-print("|---|---|---|---|---|---|---|---|---|")
+print("| input | threads | GMAC | ours ms | 3×3 by im2col ms | faer GEMM ms | ORT ms | `ratio` | `cpu_ratio` | `max_rel_err` |")
+print("|---|---|---|---|---|---|---|---|---|---|")
 for w, h in [(640, 480), (1280, 720)]:
     for t in [1, 2]:
         r = j(f"trunk-{w}x{h}-t{t}.json")
-        print(f"| {w}×{h} | {t} | {r['gmacs']:.1f} | {r['ours_ms']:.0f} | {r['ours_im2col_ms']:.0f} | {r['ort_ms']:.0f} | {r['ratio']:.2f} | {r['cpu_ratio']:.2f} | {r['max_rel_err']:.1e} |")
+        print(f"| {w}×{h} | {t} | {r['gmacs']:.1f} | {r['ours_ms']:.0f} | {r['ours_im2col_ms']:.0f} | {r['ours_faer_gemm_ms']:.0f} | {r['ort_ms']:.0f} | {r['ratio']:.2f} | {r['cpu_ratio']:.2f} | {r['max_rel_err']:.1e} |")
 
 print("\n## Grasp head of the shipped model (fusion fold, RPN, ROI head, decode)\n")
 print("The shipped model's config and weights, Fc from its trunk on a synthetic scene, Fs from a sketch;")

@@ -259,7 +259,8 @@ pub(crate) fn forward(
 }
 
 /// Tiles per block when each block runs whole on one thread: `V` and `M` together about 2 MiB
-/// (1, 4 and 8 MiB measured slower on ResNet-50's layers), at least two blocks per thread.
+/// (256 KiB and 1 MiB measured slower on ResNet-50's layers, 4 MiB no faster), at least two
+/// blocks per thread.
 fn cached_block_tiles(c_n: usize, o_n: usize, tiles: usize, threads: usize) -> usize {
     let by_size = ((1 << 19) / (36 * (c_n + o_n))).max(8);
     by_size.min(tiles.div_ceil(2 * threads)).max(1)
