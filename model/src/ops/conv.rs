@@ -479,7 +479,11 @@ impl Conv2d {
     /// ([`super::gemm`]): tests and benchmarks compare the two.
     pub fn with_faer_gemm(mut self) -> Self {
         self.packed = None;
-        self.winograd = self.winograd.map(WinogradWeights::without_packed);
+        let (c_n, o_n) = (self.params.in_channels, self.params.out_channels);
+        if self.winograd.is_some() {
+            let w = WinogradWeights::from_kxo_on_faer(&self.weight_kxo, c_n, o_n);
+            self.winograd = Some(w);
+        }
         self
     }
 

@@ -37,62 +37,67 @@ const G: [[f64; 3]; 6] = [
     [0.0, 0.0, 1.0],
 ];
 /// The transformed weights of one 3×3 convolution: `U[ξ]` (`C × O`, row-major) for each of the
-/// 36 positions ξ of the 6×6 tile.
+/// 36 positions ξ of the 6×6 tile, kept in one layout only (they are 4× the 3×3 weights).
 #[derive(Clone, Debug)]
 pub struct WinogradWeights {
-    u: Vec<f32>,
-    /// Each `U[ξ]` packed for this CPU's GEMM kernel, when one applies.
-    packed: Option<Vec<PackedB>>,
+    u: TransformedWeights,
     c_n: usize,
     o_n: usize,
 }
 
-impl WinogradWeights {
-    /// From weights in GEMM layout: row `(ky·3 + kx)·C + c`, column `o` (`9C × O`).
-    pub fn from_kxo(weight_kxo: &[f32], c_n: usize, o_n: usize) -> Self {
-        assert_eq!(weight_kxo.len(), 9 * c_n * o_n, "3×3 weights");
-        let mut u = vec![0.0f32; 36 * c_n * o_n];
-        for c in 0..c_n {
-            for o in 0..o_n {
-                let g =
-                    |ky: usize, kx: usize| weight_kxo[((ky * 3 + kx) * c_n + c) * o_n + o] as f64;
-                // G g Gᵀ in f64.
-                let mut gg = [[0.0f64; 3]; 6];
-                for (i, row) in gg.iter_mut().enumerate() {
-                    for (kx, v) in row.iter_mut().enumerate() {
-                        *v = (0..3).map(|ky| G[i][ky] * g(ky, kx)).sum();
-                    }
-                }
-                for i in 0..6 {
-                    for j in 0..6 {
-                        let v: f64 = (0..3).map(|kx| gg[i][kx] * G[j][kx]).sum();
-                        u[((i * 6 + j) * c_n + c) * o_n + o] = v as f32;
-                    }
-                }
-            }
-        }
-        let packed = (0..36)
-            .map(|xi| PackedB::new(&u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n))
-            .collect();
-        Self {
-            u,
-            packed,
-            c_n,
-            o_n,
-        }
-    }
+#[derive(Clone, Debug)]
+enum TransformedWeights {
+    /// For faer's GEMM: the 36 `U[ξ]` one after the other.
+    Faer(Vec<f32>),
+    /// Each `U[ξ]` packed for this CPU's GEMM kernel.
+    Packed(Vec<PackedB>),
 }
 
 impl WinogradWeights {
-    /// The same weights with the 36 GEMMs on faer (tests and benchmarks compare the two).
-    pub(crate) fn without_packed(mut self) -> Self {
-        self.packed = None;
-        self
+    /// From weights in GEMM layout: row `(ky·3 + kx)·C + c`, column `o` (`9C × O`); packed for
+    /// this CPU's GEMM kernel where one applies.
+    pub fn from_kxo(weight_kxo: &[f32], c_n: usize, o_n: usize) -> Self {
+        let u = transform(weight_kxo, c_n, o_n);
+        let packed: Option<Vec<PackedB>> = (0..36)
+            .map(|xi| PackedB::new(&u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n))
+            .collect();
+        let u = packed.map_or(TransformedWeights::Faer(u), TransformedWeights::Packed);
+        Self { u, c_n, o_n }
+    }
+
+    /// The same, with the 36 GEMMs on faer (tests and benchmarks compare the two).
+    pub(crate) fn from_kxo_on_faer(weight_kxo: &[f32], c_n: usize, o_n: usize) -> Self {
+        let u = TransformedWeights::Faer(transform(weight_kxo, c_n, o_n));
+        Self { u, c_n, o_n }
     }
 
     pub(crate) fn is_packed(&self) -> bool {
-        self.packed.is_some()
+        matches!(self.u, TransformedWeights::Packed(_))
     }
+}
+
+/// `U[ξ] = G g Gᵀ` for every channel pair, in f64.
+fn transform(weight_kxo: &[f32], c_n: usize, o_n: usize) -> Vec<f32> {
+    assert_eq!(weight_kxo.len(), 9 * c_n * o_n, "3×3 weights");
+    let mut u = vec![0.0f32; 36 * c_n * o_n];
+    for c in 0..c_n {
+        for o in 0..o_n {
+            let g = |ky: usize, kx: usize| weight_kxo[((ky * 3 + kx) * c_n + c) * o_n + o] as f64;
+            let mut gg = [[0.0f64; 3]; 6];
+            for (i, row) in gg.iter_mut().enumerate() {
+                for (kx, v) in row.iter_mut().enumerate() {
+                    *v = (0..3).map(|ky| G[i][ky] * g(ky, kx)).sum();
+                }
+            }
+            for i in 0..6 {
+                for j in 0..6 {
+                    let v: f64 = (0..3).map(|kx| gg[i][kx] * G[j][kx]).sum();
+                    u[((i * 6 + j) * c_n + c) * o_n + o] = v as f32;
+                }
+            }
+        }
+    }
+    u
 }
 
 /// Where a convolution's tiles lie: the output is cut into 4×4 tiles of pixels `d` apart, one
@@ -183,10 +188,13 @@ pub(crate) fn forward(
         out: SyncPtr(output.as_mut_ptr()),
         out_len: output.len(),
     };
-    if let Some(packed) = &w.packed {
-        forward_cached(packed, &tiling, input, c_n, o_n, &epi, par);
-        return;
-    }
+    let u = match &w.u {
+        TransformedWeights::Packed(packed) => {
+            forward_cached(packed, &tiling, input, c_n, o_n, &epi, par);
+            return;
+        }
+        TransformedWeights::Faer(u) => u,
+    };
     let block = block_tiles(c_n, o_n, tiles);
     // Taken out of the thread's slot for the call, not borrowed: while this thread waits for the
     // phases below, rayon may run another convolution on it, which then makes its own.
@@ -221,21 +229,8 @@ pub(crate) fn forward(
                         m.slice(xi * len * o_n, len * o_n),
                     )
                 };
-                if let Some(packed) = &w.packed {
-                    // SAFETY: V[ξ]'s rows hold C floats each, M[ξ] holds len·O (the slices above).
-                    unsafe {
-                        packed[xi].run(
-                            len,
-                            |t| vx.as_ptr().add(t * c_n),
-                            mx.as_mut_ptr(),
-                            Epilogue::NONE,
-                        );
-                    }
-                    return;
-                }
                 let lhs = MatRef::from_row_major_slice(vx, len, c_n);
-                let rhs =
-                    MatRef::from_row_major_slice(&w.u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n);
+                let rhs = MatRef::from_row_major_slice(&u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n);
                 let dst = MatMut::from_row_major_slice_mut(mx, len, o_n);
                 faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
             });
