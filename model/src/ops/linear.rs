@@ -1,7 +1,7 @@
 //! Fully connected layer on row matrices: `Y = act(X · Wᵀ + b)` with `X` rows × in, `W` out × in
 //! (PyTorch layout), optional batch norm over the outputs folded in at construction.
 
-use super::conv::fold_bias;
+use super::batch_norm::fold_bias;
 use super::BatchNorm;
 use crate::tensor::ShapeError;
 use faer::prelude::ReborrowMut;

@@ -5,6 +5,7 @@
 //! `Par::Rayon(n)` splits the work into at most `n` tasks on the current rayon pool (the global one
 //! unless the caller `install`s its own). [`par_threads`] makes one from a thread count.
 
+pub mod batch_norm;
 pub mod conv;
 pub mod gemm;
 pub mod linear;
