@@ -21,7 +21,7 @@
 //! message. After `--frames` frames it stops triggering and idles until SIGINT/SIGTERM.
 
 use std::path::PathBuf;
-use std::time::{Duration, SystemTime};
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{bail, Context};
 use sketchgrasp_ipc_types::{names, Category, GraspOutcome, Header, SketchQuery, Stage};
@@ -55,7 +55,8 @@ pub struct Args {
     /// Frames to trigger in lock-step mode (0: unlimited).
     #[arg(long, default_value_t = 0)]
     pub frames: u64,
-    /// Lock-step: trigger the next frame when no outcome came for this long.
+    /// Lock-step: trigger the next frame when the outcome of the last one has not come this
+    /// long after its trigger.
     #[arg(long, default_value_t = 5000)]
     pub frame_timeout_ms: u64,
 }
@@ -328,55 +329,73 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             sketches[0].category
         ),
     }
-    // Lock-step: the last frame triggered; the next trigger waits for its outcome.
+    // Lock-step: the last frame triggered, and when; the next trigger waits for its outcome.
     let mut triggered = 0u64;
+    let mut triggered_at = Instant::now();
     let mut seen_frames = 0u64;
     let mut last_query = schedule(0).0;
-    let attach = if args.lockstep {
-        outcomes.wait_with_deadline(Duration::from_millis(args.frame_timeout_ms.max(1)))
-    } else {
-        outcomes.wait()
-    };
     let more = |next: u64| args.frames == 0 || next < args.frames;
-    let tick = watched
-        .as_ref()
-        .map(|_| Duration::from_millis(args.watch_interval_ms.max(1)));
+    let frame_timeout = Duration::from_millis(args.frame_timeout_ms.max(1));
+    let watch_interval = Duration::from_millis(args.watch_interval_ms.max(1));
+    let mut polled_at = Instant::now();
+    // The frame timeout is timed from the trigger on the interval tick, not by a WaitSet
+    // deadline on the outcome input: that deadline restarts at every wake of the input, even
+    // one that brings no outcome of the frame in flight, so it need never fire.
+    let tick = [
+        watched.as_ref().map(|_| watch_interval),
+        args.lockstep
+            .then(|| (frame_timeout / 10).max(Duration::from_millis(1))),
+    ]
+    .into_iter()
+    .flatten()
+    .min();
     // Peers re-deliver their history to this (re)started stage; see Runtime::announce_ready.
     rt.announce_ready();
-    rt.run(&[attach], tick, |wake| {
+    rt.run(&[outcomes.wait()], tick, |wake| {
         let mut trigger = None;
         match wake {
             Wake::Tick => {
-                let (Some(w), Some(current)) = (watched.as_mut(), live.as_mut()) else {
-                    return Flow::Continue;
-                };
-                let next_id = current.query_id + 1;
-                match w
-                    .poll()
-                    .map(|r| r.and_then(|s| Ok((to_query(next_id, &s)?, s))))
+                if args.lockstep && more(triggered + 1) && triggered_at.elapsed() >= frame_timeout
                 {
-                    None => {}
-                    Some(Ok((q, s))) => {
-                        log!(
-                            NAME,
-                            "query {next_id}: {:?} from {} (the file changed; was query {} {:?})",
-                            s.category,
-                            w.path().display(),
-                            current.query_id,
-                            current.category.as_str()
-                        );
-                        *current = q;
-                        // Lock-step: the next triggered frame carries it; free-running: now.
-                        if !args.lockstep {
-                            trigger = Some(seen_frames);
+                    log!(
+                        NAME,
+                        "no outcome for frame {triggered} in {} ms: triggering the next",
+                        args.frame_timeout_ms
+                    );
+                    trigger = Some(triggered + 1);
+                }
+                if let (Some(w), Some(current)) = (watched.as_mut(), live.as_mut()) {
+                    if polled_at.elapsed() >= watch_interval {
+                        polled_at = Instant::now();
+                        let next_id = current.query_id + 1;
+                        match w
+                            .poll()
+                            .map(|r| r.and_then(|s| Ok((to_query(next_id, &s)?, s))))
+                        {
+                            None => {}
+                            Some(Ok((q, s))) => {
+                                log!(
+                                    NAME,
+                                    "query {next_id}: {:?} from {} (the file changed; was query {} {:?})",
+                                    s.category,
+                                    w.path().display(),
+                                    current.query_id,
+                                    current.category.as_str()
+                                );
+                                *current = q;
+                                // Lock-step: the next triggered frame carries it; free-running: now.
+                                if !args.lockstep {
+                                    trigger = Some(seen_frames);
+                                }
+                            }
+                            Some(Err(e)) => log!(
+                                NAME,
+                                "{e:#}; keeping query {} {:?}",
+                                current.query_id,
+                                current.category.as_str()
+                            ),
                         }
                     }
-                    Some(Err(e)) => log!(
-                        NAME,
-                        "{e:#}; keeping query {} {:?}",
-                        current.query_id,
-                        current.category.as_str()
-                    ),
                 }
             }
             Wake::Input(_) => loop {
@@ -416,19 +435,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 );
                 trigger = Some(triggered + 1);
             }
-            Wake::Deadline(_) if args.lockstep && more(triggered + 1) => {
-                log!(
-                    NAME,
-                    "no outcome for frame {triggered} in {} ms: triggering the next",
-                    args.frame_timeout_ms
-                );
-                trigger = Some(triggered + 1);
-            }
             _ => {}
         }
         if let Some(seq) = trigger {
             if args.lockstep {
                 triggered = seq;
+                triggered_at = Instant::now();
             }
             if let Err(e) = send(seq, live.as_ref()) {
                 log!(NAME, "publishing the query for frame {seq} failed: {e:#}");
