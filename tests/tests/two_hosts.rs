@@ -25,6 +25,9 @@ use sketchgrasp_service_runtime::{Flow, Input, Runtime, Wake};
 const NODE: &str = env!("CARGO_BIN_EXE_sketchgrasp-e2e-node");
 const WATCHDOG: Duration = Duration::from_secs(120);
 const FRAMES: u64 = 8;
+/// The fault tests' frame budget: none (`--frames 0`), so frames keep coming after the fault
+/// however many its timeouts used up.
+const UNLIMITED: u64 = 0;
 /// How far host a's CLOCK_MONOTONIC is set ahead of host b's.
 const CLOCK_AHEAD_S: u32 = 1000;
 
@@ -41,7 +44,7 @@ fn key(o: &GraspOutcome) -> Outcome {
     )
 }
 
-fn source_args(frame_timeout_ms: u64) -> Vec<String> {
+fn source_args(frames: u64, frame_timeout_ms: u64) -> Vec<String> {
     [
         "--sketch",
         "builtin:banana",
@@ -51,7 +54,7 @@ fn source_args(frame_timeout_ms: u64) -> Vec<String> {
         "4",
         "--lockstep",
         "--frames",
-        &FRAMES.to_string(),
+        &frames.to_string(),
         "--frame-timeout-ms",
         &frame_timeout_ms.to_string(),
     ]
@@ -59,12 +62,12 @@ fn source_args(frame_timeout_ms: u64) -> Vec<String> {
     .to_vec()
 }
 
-fn graph(prefix: &str, frame_timeout_ms: u64) -> String {
+fn graph(prefix: &str, frames: u64, frame_timeout_ms: u64) -> String {
     pipeline_graph_with(
         &Net::tiny(),
         NODE,
         prefix,
-        &source_args(frame_timeout_ms),
+        &source_args(frames, frame_timeout_ms),
         true,
         false,
     )
@@ -114,7 +117,7 @@ fn one_host(dir: &Path, tag: &str) -> BTreeMap<u64, Outcome> {
     let rt = Runtime::new(&prefix, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
     let file = dir.join("one.toml");
-    std::fs::write(&file, graph(&prefix, 5000)).unwrap();
+    std::fs::write(&file, graph(&prefix, FRAMES, 5000)).unwrap();
     let mut launched = Launched::start(NODE, &file);
     let seen = collect(&rt, &outcomes, |_| {}, |s| s.len() as u64 >= FRAMES);
     launched.interrupt(Duration::from_secs(30));
@@ -131,19 +134,25 @@ struct Split {
 
 const TOKEN: &str = "e2e-link-token-0123456789";
 
-fn split(dir: &Path, tag: &str, frame_timeout_ms: u64) -> Split {
-    split_with_tokens(dir, tag, frame_timeout_ms, [TOKEN, TOKEN])
+fn split(dir: &Path, tag: &str, frames: u64, frame_timeout_ms: u64) -> Split {
+    split_with_tokens(dir, tag, frames, frame_timeout_ms, [TOKEN, TOKEN])
 }
 
 /// [`split`] with each host's own copy of the link token.
-fn split_with_tokens(dir: &Path, tag: &str, frame_timeout_ms: u64, tokens: [&str; 2]) -> Split {
+fn split_with_tokens(
+    dir: &Path,
+    tag: &str,
+    frames: u64,
+    frame_timeout_ms: u64,
+    tokens: [&str; 2],
+) -> Split {
     let hosts = TwoHosts::create(&format!("{tag}{}", std::process::id() % 10_000)).unwrap();
     let start = |side: Side, host: &str| {
         let prefix = format!("sg2h_{tag}{host}_{}_", std::process::id());
         let token = dir.join(format!("{host}.token"));
         write_token(&token, tokens[(host == "b") as usize]);
         let text = split_across_hosts(
-            &graph(&prefix, frame_timeout_ms),
+            &graph(&prefix, frames, frame_timeout_ms),
             NODE,
             &hosts.addr_a,
             &token,
@@ -188,7 +197,7 @@ fn split_across_two_hosts_the_outcomes_equal_the_one_host_run() {
     }
     let dir = Scratch::new("sg2h-eq");
     let expected = one_host(&dir.0, "eq");
-    let mut s = split(&dir.0, "eq", 5000);
+    let mut s = split(&dir.0, "eq", FRAMES, 5000);
     let rt = Runtime::new(&s.prefix_b, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
     let seen = collect(&rt, &outcomes, |_| {}, |s| s.len() as u64 >= FRAMES);
@@ -232,7 +241,7 @@ fn the_link_cut_for_two_seconds_frames_flow_again_within_a_second() {
     }
     let dir = Scratch::new("sg2h-cut");
     // A frame lost with the link is re-triggered after 500 ms.
-    let mut s = split(&dir.0, "cut", 500);
+    let mut s = split(&dir.0, "cut", UNLIMITED, 500);
     let rt = Runtime::new(&s.prefix_b, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
     let restored: Cell<Option<Instant>> = Cell::new(None);
@@ -295,7 +304,7 @@ fn host_a_killed_host_b_keeps_its_state_and_frames_flow_again_within_a_second() 
         return;
     }
     let dir = Scratch::new("sg2h-kill");
-    let mut s = split(&dir.0, "kill", 500);
+    let mut s = split(&dir.0, "kill", UNLIMITED, 500);
     let rt = Runtime::new(&s.prefix_b, "test").unwrap();
     let outcomes = rt.input::<GraspOutcome>(names::GRASP_OUTCOME).unwrap();
     // Every process of host a (camera, image encoder, bridge), from its launcher's lines.
@@ -334,7 +343,7 @@ fn host_a_killed_host_b_keeps_its_state_and_frames_flow_again_within_a_second() 
             }
         },
         // Frames triggered while host a is down are lost; the source moves on after 500 ms.
-        |seen| back.get().is_some() && seen.contains_key(&(FRAMES - 1)),
+        |seen| back.get().is_some() && seen.keys().any(|&k| k >= FRAMES - 1),
     );
     let (killed, back) = (killed.get().unwrap(), back.get().unwrap());
     s.b.wait_line(WATCHDOG, |l| l.contains("host a: its bridge restarted"));
@@ -373,7 +382,13 @@ fn a_host_without_the_links_token_is_refused() {
         return;
     }
     let dir = Scratch::new("sg2h-tok");
-    let mut s = split_with_tokens(&dir.0, "tok", 500, [TOKEN, "someone-elses-token-987654"]);
+    let mut s = split_with_tokens(
+        &dir.0,
+        "tok",
+        FRAMES,
+        500,
+        [TOKEN, "someone-elses-token-987654"],
+    );
     // Host a's bridge answers nobody, host b's is never let in: neither becomes ready, and no
     // query reaches host a's camera.
     let deadline = Instant::now() + Duration::from_secs(3);
