@@ -339,8 +339,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let watch_interval = Duration::from_millis(args.watch_interval_ms.max(1));
     let mut polled_at = Instant::now();
     // The frame timeout is timed from the trigger on the interval tick, not by a WaitSet
-    // deadline on the outcome input: that deadline restarts at every wake of the input, even
-    // one that brings no outcome of the frame in flight, so it need never fire.
+    // deadline on the outcome input: that deadline restarts at every wake of the input, also
+    // one that brings only an older frame's outcome, so it timed the wrong thing.
     let tick = [
         watched.as_ref().map(|_| watch_interval),
         args.lockstep
