@@ -7,8 +7,10 @@
 //!
 //! With this CPU's packed GEMM kernel ([`super::gemm`], the `U[ξ]` packed once), blocks are small
 //! enough for their `V` and `M` to stay in cache, and each runs whole on one thread
-//! (`forward_cached`); on faer, which packs the weights on every call, blocks are large and each
-//! phase is split across the threads. Both compute the same values in the same order.
+//! (`forward_cached`), since every block reads all of `U`. Where `U` outgrows the cache (the
+//! paper's RPN: 1024 → 512 channels, 75 MB), that would stream it from memory once per block;
+//! there, as on faer (which packs the weights on every call), blocks are large and each phase is
+//! split across the threads. All compute the same values in the same order.
 
 use std::cell::RefCell;
 
@@ -161,10 +163,28 @@ fn block_tiles(c_n: usize, o_n: usize, tiles: usize) -> usize {
     by_size.clamp(64, 1024).min(tiles.max(1))
 }
 
+/// `U` (all 36 `U[ξ]`) larger than this streams from memory, not cache: half this machine's
+/// 32 MiB L3, and above the largest trunk layer's (ResNet-50 layer3, 256 → 256: 9.4 MB).
+const CACHED_U_MAX_BYTES: usize = 16 << 20;
+
+/// Whether the packed weights are too large for cache-sized blocks, each of which reads all of
+/// `U`: then blocks are large and phased instead (`forward` with the packed kernel).
+fn streams_weights(c_n: usize, o_n: usize) -> bool {
+    36 * c_n * o_n * std::mem::size_of::<f32>() > CACHED_U_MAX_BYTES
+}
+
+/// Tiles per block when `U` streams: at least `C·O / (C + O)`, so that reading `U` once per
+/// block moves no more than writing and reading the block's `V` and `M`.
+fn streamed_block_tiles(c_n: usize, o_n: usize, tiles: usize) -> usize {
+    let balanced = (c_n * o_n).div_ceil((c_n + o_n).max(1));
+    balanced.max(block_tiles(c_n, o_n, tiles)).min(tiles.max(1))
+}
+
 /// A 3×3, stride-1 convolution by Winograd F(4×4, 3×3): `out = act(conv(input) + bias [+
-/// residual])`. The output shape is checked by the caller (`Conv2d::forward`). Each block of
-/// tiles runs in three phases, each split across the threads: the input transform (by tiles),
-/// the 36 GEMMs (by ξ), the output transform (by tiles).
+/// residual])`. The output shape is checked by the caller (`Conv2d::forward`). Small packed
+/// weights run in cache-sized blocks (`forward_cached`); otherwise each block of tiles runs in
+/// three phases, each split across the threads: the input transform (by tiles), the 36 GEMMs
+/// (by ξ), the output transform (by tiles).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn forward(
     w: &WinogradWeights,
@@ -178,6 +198,28 @@ pub(crate) fn forward(
     relu: bool,
     par: Par,
 ) {
+    let streamed = streams_weights(w.c_n, w.o_n);
+    forward_as(
+        w, bias, dilation, padding, input, output, os, residual, relu, par, streamed,
+    );
+}
+
+/// [`forward`] with the packed kernel's blocking chosen by the caller (`streamed`: large phased
+/// blocks; else cache-sized ones), so tests can compare the two on small shapes.
+#[allow(clippy::too_many_arguments)]
+fn forward_as(
+    w: &WinogradWeights,
+    bias: &[f32],
+    dilation: usize,
+    padding: [usize; 2],
+    input: TensorView<'_>,
+    output: &mut [f32],
+    os: Nhwc,
+    residual: Option<&[f32]>,
+    relu: bool,
+    par: Par,
+    streamed: bool,
+) {
     let tiling = Tiling::new(os, dilation, padding);
     let tiles = tiling.count();
     let (c_n, o_n) = (w.c_n, w.o_n);
@@ -188,14 +230,14 @@ pub(crate) fn forward(
         out: SyncPtr(output.as_mut_ptr()),
         out_len: output.len(),
     };
-    let u = match &w.u {
-        TransformedWeights::Packed(packed) => {
+    let block = match &w.u {
+        TransformedWeights::Packed(packed) if !streamed => {
             forward_cached(packed, &tiling, input, c_n, o_n, &epi, par);
             return;
         }
-        TransformedWeights::Faer(u) => u,
+        TransformedWeights::Packed(_) => streamed_block_tiles(c_n, o_n, tiles),
+        TransformedWeights::Faer(_) => block_tiles(c_n, o_n, tiles),
     };
-    let block = block_tiles(c_n, o_n, tiles);
     // Taken out of the thread's slot for the call, not borrowed: while this thread waits for the
     // phases below, rayon may run another convolution on it, which then makes its own.
     let mut scratch = SCRATCH.with(RefCell::take);
@@ -229,10 +271,27 @@ pub(crate) fn forward(
                         m.slice(xi * len * o_n, len * o_n),
                     )
                 };
-                let lhs = MatRef::from_row_major_slice(vx, len, c_n);
-                let rhs = MatRef::from_row_major_slice(&u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n);
-                let dst = MatMut::from_row_major_slice_mut(mx, len, o_n);
-                faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+                match &w.u {
+                    TransformedWeights::Packed(packed) => {
+                        // SAFETY: V[ξ] holds len rows of C floats, M[ξ] len·O floats, this task's.
+                        unsafe {
+                            let vp = vx.as_ptr();
+                            packed[xi].run(
+                                len,
+                                |t| vp.add(t * c_n),
+                                mx.as_mut_ptr(),
+                                Epilogue::NONE,
+                            );
+                        }
+                    }
+                    TransformedWeights::Faer(u) => {
+                        let lhs = MatRef::from_row_major_slice(vx, len, c_n);
+                        let u = &u[xi * c_n * o_n..][..c_n * o_n];
+                        let rhs = MatRef::from_row_major_slice(u, c_n, o_n);
+                        let dst = MatMut::from_row_major_slice_mut(mx, len, o_n);
+                        faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+                    }
+                }
             });
             // SAFETY: M is complete (the GEMM phase has joined) and only read from here on.
             let mref = unsafe { &*m.slice(0, 36 * len * o_n) };
@@ -533,6 +592,98 @@ mod tests {
         [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
         [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
     ];
+
+    #[test]
+    fn only_weights_beyond_the_cache_stream() {
+        // The trunks' 3×3 layers (ResNet-50 up to layer3, the shipped model's, its RPN) stay in
+        // cache-sized blocks; the paper's RPN (1024 → 512) and ResNet-50's layer4 (512) stream.
+        for c in [32, 64, 128, 256] {
+            assert!(!streams_weights(c, c), "{c} → {c}");
+        }
+        assert!(streams_weights(1024, 512));
+        assert!(streams_weights(512, 512));
+        // Blocks then hold at least C·O / (C + O) tiles, or every tile there is.
+        assert_eq!(streamed_block_tiles(1024, 512, 240), 240);
+        assert_eq!(streamed_block_tiles(1024, 512, 2000), 342);
+    }
+
+    /// Both blockings of the packed kernel give the same values bit for bit, and the reference's.
+    #[test]
+    fn streamed_blocks_equal_cached_blocks_and_the_reference() {
+        use crate::ops::{conv2d_reference, par_threads, Conv2dParams};
+        use crate::tensor::Tensor;
+        let mut seed = 0x2545_f491_u64;
+        let mut rand = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        };
+        // (C, O, H, W, dilation): tiles cut by both edges, a dilated grid, two vectors of O.
+        for (c_n, o_n, h, w, d) in [(24, 32, 13, 18, 1), (16, 48, 11, 9, 2), (40, 64, 8, 21, 1)] {
+            let p = Conv2dParams::new(c_n, o_n, 3).padding(d).dilation(d);
+            let oihw: Vec<f32> = (0..o_n * c_n * 9).map(|_| rand() * 0.2).collect();
+            let mut kxo = vec![0.0; 9 * c_n * o_n];
+            for o in 0..o_n {
+                for c in 0..c_n {
+                    for t in 0..9 {
+                        kxo[(t * c_n + c) * o_n + o] = oihw[(o * c_n + c) * 9 + t];
+                    }
+                }
+            }
+            let wts = WinogradWeights::from_kxo(&kxo, c_n, o_n);
+            if !wts.is_packed() {
+                return; // no packed kernel on this CPU: there is one blocking only
+            }
+            let bias: Vec<f32> = (0..o_n).map(|_| rand()).collect();
+            let is = Nhwc::new(1, h, w, c_n);
+            let input = Tensor::from_vec(is, (0..is.len()).map(|_| rand()).collect()).unwrap();
+            let os = p.output_shape(is).unwrap();
+            let residual: Vec<f32> = (0..os.len()).map(|_| rand()).collect();
+            let mut want = Tensor::zeros(os);
+            conv2d_reference(input.view(), &oihw, Some(&bias), &p, want.view_mut()).unwrap();
+            let want: Vec<f32> = want
+                .data()
+                .iter()
+                .zip(&residual)
+                .map(|(y, r)| (y + r).max(0.0))
+                .collect();
+            let run = |streamed: bool, threads: usize| {
+                let mut out = vec![0.0; os.len()];
+                forward_as(
+                    &wts,
+                    &bias,
+                    d,
+                    [d, d],
+                    input.view(),
+                    &mut out,
+                    os,
+                    Some(&residual),
+                    true,
+                    par_threads(threads),
+                    streamed,
+                );
+                out
+            };
+            let cached = run(false, 1);
+            for threads in [1, 2] {
+                assert_eq!(
+                    run(true, threads),
+                    cached,
+                    "C {c_n} O {o_n}, {threads} thread(s)"
+                );
+            }
+            let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let err = cached
+                .iter()
+                .zip(&want)
+                .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                err <= 1e-5 * scale,
+                "C {c_n} O {o_n}: err {err}, scale {scale}"
+            );
+        }
+    }
 
     /// The explicit formulas of [`bt6`] and [`at6`] are `Bᵀ` and `Aᵀ`, and with `G` they
     /// compute the 1-D correlation F(4, 3): `y = Aᵀ [(G g) ⊙ (Bᵀ d)]`, `y_i = Σ_k g_k d_(i+k)`.
