@@ -101,30 +101,40 @@ pub fn nms(boxes: &[BoxXyxy], scores: &[f32], threshold: f32, max_keep: usize) -
     debug_assert_eq!(boxes.len(), scores.len());
     let mut order: Vec<usize> = (0..boxes.len()).collect();
     order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
-    let areas: Vec<f32> = boxes.iter().map(BoxXyxy::area).collect();
-    let mut suppressed = vec![false; boxes.len()];
+    // Coordinates in rank order, one array each, so that the suppression sweep below runs over
+    // contiguous lanes (the paper's RPN sweeps 6000 boxes for each of its 300 kept ones).
+    let coord =
+        |f: fn(&BoxXyxy) -> f32| -> Vec<f32> { order.iter().map(|&i| f(&boxes[i])).collect() };
+    let (x1, y1, x2, y2) = (
+        coord(|b| b.x1),
+        coord(|b| b.y1),
+        coord(|b| b.x2),
+        coord(|b| b.y2),
+    );
+    let areas = coord(BoxXyxy::area);
+    let mut alive = vec![true; order.len()];
     let mut keep = Vec::with_capacity(max_keep.min(boxes.len()));
-    for (rank, &i) in order.iter().enumerate() {
+    for rank in 0..order.len() {
         if keep.len() >= max_keep {
             break;
         }
-        if suppressed[i] {
+        if !alive[rank] {
             continue;
         }
-        keep.push(i);
-        let bi = boxes[i];
-        for &j in &order[rank + 1..] {
-            if suppressed[j] {
-                continue;
-            }
-            let bj = &boxes[j];
-            let iw = (bi.x2.min(bj.x2) - bi.x1.max(bj.x1)).max(0.0);
-            let ih = (bi.y2.min(bj.y2) - bi.y1.max(bj.y1)).max(0.0);
+        keep.push(order[rank]);
+        let (bx1, by1, bx2, by2, ba) = (x1[rank], y1[rank], x2[rank], y2[rank], areas[rank]);
+        let rest = rank + 1..order.len();
+        let lanes = x1[rest.clone()]
+            .iter()
+            .zip(&y1[rest.clone()])
+            .zip(&x2[rest.clone()]);
+        let lanes = lanes.zip(&y2[rest.clone()]).zip(&areas[rest.clone()]);
+        for (((((&jx1, &jy1), &jx2), &jy2), &ja), a) in lanes.zip(&mut alive[rest]) {
+            let iw = (bx2.min(jx2) - bx1.max(jx1)).max(0.0);
+            let ih = (by2.min(jy2) - by1.max(jy1)).max(0.0);
             let inter = iw * ih;
-            let union = areas[i] + areas[j] - inter;
-            if union > 0.0 && inter / union > threshold {
-                suppressed[j] = true;
-            }
+            let union = ba + ja - inter;
+            *a &= !(union > 0.0 && inter / union > threshold);
         }
     }
     keep
