@@ -199,6 +199,44 @@ fn packed_gemm_convolutions_match_the_reference() {
     }
 }
 
+/// The stem and other few-channel convolutions run on the direct kernel where the CPU has one,
+/// and match the reference: pixel remainders at each row's end, channel counts of 1-4 vectors,
+/// padding on every side, two images, and the same convolution on faer.
+#[test]
+fn few_channel_convolutions_run_direct_and_match_the_reference() {
+    let cases = [
+        (Conv2dParams::new(3, 64, 7).stride(2).padding(3), 1, 29, 37),
+        (Conv2dParams::new(3, 48, 7).stride(2).padding(3), 2, 16, 19),
+        (Conv2dParams::new(1, 16, 3).padding(1), 1, 9, 13),
+        (
+            Conv2dParams {
+                stride: [1, 2],
+                ..Conv2dParams::new(4, 32, 5).padding(2)
+            },
+            1,
+            11,
+            17,
+        ),
+    ];
+    for (i, (p, n, h, w)) in cases.into_iter().enumerate() {
+        check_conv(p, n, h, w, 90 + i as u64);
+        let mut r = rng(95 + i as u64);
+        let weight = uniform(&mut r, p.weight_len());
+        let conv = Conv2d::new(p, &weight, None, None).unwrap();
+        if sketchgrasp_model::ops::gemm::Isa::detect().is_some() {
+            assert!(conv.direct_kernel(), "{p:?} runs on the direct kernel");
+        }
+        assert!(!conv.clone().with_faer_gemm().direct_kernel());
+    }
+    // Dilated, or many channels: im2col.
+    let dilated = Conv2dParams::new(3, 64, 3).padding(2).dilation(2);
+    let conv = Conv2d::new(dilated, &vec![0.0; dilated.weight_len()], None, None).unwrap();
+    assert!(!conv.direct_kernel());
+    let wide = Conv2dParams::new(8, 64, 3).stride(2).padding(1);
+    let conv = Conv2d::new(wide, &vec![0.0; wide.weight_len()], None, None).unwrap();
+    assert!(!conv.direct_kernel());
+}
+
 #[test]
 fn winograd_is_chosen_for_the_trunks_3x3_convolutions_and_matches_the_reference() {
     let p = Conv2dParams::new(64, 64, 3).padding(1);

@@ -16,7 +16,8 @@
 
 use super::batch_norm::fold_bias;
 pub use super::batch_norm::BatchNorm;
-use super::gemm::{self, PackedB};
+use super::direct;
+use super::gemm::{self, Isa, PackedB};
 use super::winograd::{self, WinogradWeights};
 use super::{for_each_block, SyncPtr};
 use crate::tensor::{Nhwc, ShapeError, TensorView, TensorViewMut};
@@ -192,6 +193,8 @@ pub struct Conv2d {
     winograd: Option<WinogradWeights>,
     /// `weight_kxo` packed for this CPU's GEMM kernel, when one applies (not for Winograd).
     packed: Option<PackedB>,
+    /// The instruction set of the direct kernel for few input channels, when it applies.
+    direct: Option<Isa>,
 }
 
 thread_local! {
@@ -247,6 +250,7 @@ impl Conv2d {
             algo: ConvAlgo::Im2col,
             winograd: None,
             packed: None,
+            direct: None,
         };
         conv.with_algo(ConvAlgo::choose(&params))
     }
@@ -275,6 +279,9 @@ impl Conv2d {
         self.packed = (algo != ConvAlgo::Winograd && packed_gemm_pays(k_n, p.out_channels))
             .then(|| PackedB::new(&self.weight_kxo, k_n, p.out_channels))
             .flatten();
+        self.direct = (algo == ConvAlgo::Im2col)
+            .then(|| direct::fits(p))
+            .flatten();
         self.algo = algo;
         Ok(self)
     }
@@ -283,6 +290,7 @@ impl Conv2d {
     /// ([`super::gemm`]): tests and benchmarks compare the two.
     pub fn with_faer_gemm(mut self) -> Self {
         self.packed = None;
+        self.direct = None;
         let (c_n, o_n) = (self.params.in_channels, self.params.out_channels);
         if self.winograd.is_some() {
             let w = WinogradWeights::from_kxo_on_faer(&self.weight_kxo, c_n, o_n);
@@ -298,6 +306,11 @@ impl Conv2d {
                 .winograd
                 .as_ref()
                 .is_some_and(WinogradWeights::is_packed)
+    }
+
+    /// Whether it runs on the direct kernel for few input channels ([`super::direct`]).
+    pub fn direct_kernel(&self) -> bool {
+        self.direct.is_some()
     }
 
     pub fn params(&self) -> &Conv2dParams {
@@ -368,6 +381,17 @@ impl Conv2d {
                 epilogue.relu,
                 par,
             );
+            return Ok(());
+        }
+        if let Some(isa) = self.direct {
+            let d = direct::Direct {
+                params: &self.params,
+                weight_kxo: &self.weight_kxo,
+                bias: &self.bias,
+                residual: epilogue.residual.map(|r| r.data()),
+                relu: epilogue.relu,
+            };
+            d.forward(isa, input, output.data_mut(), os, par);
             return Ok(());
         }
         let rows = os.rows();

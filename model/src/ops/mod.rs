@@ -7,6 +7,7 @@
 
 pub mod batch_norm;
 pub mod conv;
+mod direct;
 pub mod gemm;
 pub mod linear;
 pub mod pool;
