@@ -323,6 +323,11 @@ impl Conv2d {
     pub fn bias(&self) -> &[f32] {
         &self.bias
     }
+    /// The folded weights in GEMM layout: row `(ky·kw + kx)·C + c`, column `o`.
+    #[cfg(test)]
+    pub(crate) fn weight_kxo(&self) -> &[f32] {
+        &self.weight_kxo
+    }
     /// The folded weights back in PyTorch layout `[O, C, kh, kw]`.
     pub fn weight_oihw(&self) -> Vec<f32> {
         let p = &self.params;

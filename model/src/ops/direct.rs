@@ -296,54 +296,25 @@ mod x86 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::{conv2d_reference, par_threads};
-    use crate::tensor::Tensor;
+    use crate::ops::par_threads;
+    use crate::ops::test_support::Case;
 
     /// Each kernel this CPU runs (AVX2 too on an AVX-512 CPU) against the reference, with the
     /// residual and the ReLU, on the stem's shape and on channel counts that leave remainders.
     #[test]
     fn both_kernels_match_the_reference() {
-        let mut seed = 0x9e37_79b9_u64;
-        let mut rand = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        };
         let cases = [
             (Conv2dParams::new(3, 64, 7).stride(2).padding(3), 2, 23, 31),
             (Conv2dParams::new(2, 48, 3).padding(1), 1, 7, 15),
             (Conv2dParams::new(4, 16, 5).stride(3).padding(2), 1, 13, 8),
         ];
-        for (p, n, h, w) in cases {
-            let is = Nhwc::new(n, h, w, p.in_channels);
-            let input = Tensor::from_vec(is, (0..is.len()).map(|_| rand()).collect()).unwrap();
-            let oihw: Vec<f32> = (0..p.weight_len()).map(|_| rand()).collect();
-            let bias: Vec<f32> = (0..p.out_channels).map(|_| rand()).collect();
-            let (kh, kw, c_n, o_n) = (p.kernel[0], p.kernel[1], p.in_channels, p.out_channels);
-            let mut kxo = vec![0.0; kh * kw * c_n * o_n];
-            for o in 0..o_n {
-                for c in 0..c_n {
-                    for t in 0..kh * kw {
-                        kxo[(t * c_n + c) * o_n + o] = oihw[(o * c_n + c) * kh * kw + t];
-                    }
-                }
-            }
-            let os = p.output_shape(is).unwrap();
-            let residual: Vec<f32> = (0..os.len()).map(|_| rand()).collect();
-            let mut want = Tensor::zeros(os);
-            conv2d_reference(input.view(), &oihw, Some(&bias), &p, want.view_mut()).unwrap();
-            let want: Vec<f32> = want
-                .data()
-                .iter()
-                .zip(&residual)
-                .map(|(y, r)| (y + r).max(0.0))
-                .collect();
+        for (i, (p, n, h, w)) in cases.into_iter().enumerate() {
+            let case = Case::new(&p, n, h, w, 1.0, 0x9e37_79b9 + i as u64);
             let direct = Direct {
                 params: &p,
-                weight_kxo: &kxo,
-                bias: &bias,
-                residual: Some(&residual),
+                weight_kxo: &case.weight_kxo,
+                bias: &case.bias,
+                residual: Some(&case.residual),
                 relu: true,
             };
             for isa in [Isa::Avx512, Isa::Avx2] {
@@ -351,12 +322,10 @@ mod tests {
                     continue;
                 }
                 for threads in [1, 2] {
+                    let os = case.output_shape;
                     let mut got = vec![f32::NAN; os.len()];
-                    direct.forward(isa, input.view(), &mut got, os, par_threads(threads));
-                    let err = got
-                        .iter()
-                        .zip(&want)
-                        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+                    direct.forward(isa, case.input.view(), &mut got, os, par_threads(threads));
+                    let err = case.max_abs_err(&got);
                     assert!(err < 1e-4, "{isa:?} {p:?}, {threads} thread(s): err {err}");
                 }
             }

@@ -11,6 +11,8 @@ mod direct;
 pub mod gemm;
 pub mod linear;
 pub mod pool;
+#[cfg(test)]
+mod test_support;
 pub mod winograd;
 
 pub use conv::{conv2d_reference, BatchNorm, Conv2d, Conv2dParams, ConvAlgo, Epilogue};

@@ -45,6 +45,8 @@ pub struct WinogradWeights {
     u: TransformedWeights,
     c_n: usize,
     o_n: usize,
+    /// Packed weights too large for cache-sized blocks ([`streams_weights`]).
+    streamed: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -64,13 +66,25 @@ impl WinogradWeights {
             .map(|xi| PackedB::new(&u[xi * c_n * o_n..][..c_n * o_n], c_n, o_n))
             .collect();
         let u = packed.map_or(TransformedWeights::Faer(u), TransformedWeights::Packed);
-        Self { u, c_n, o_n }
+        let streamed = streams_weights(c_n, o_n);
+        Self {
+            u,
+            c_n,
+            o_n,
+            streamed,
+        }
     }
 
     /// The same, with the 36 GEMMs on faer (tests and benchmarks compare the two).
     pub(crate) fn from_kxo_on_faer(weight_kxo: &[f32], c_n: usize, o_n: usize) -> Self {
         let u = TransformedWeights::Faer(transform(weight_kxo, c_n, o_n));
-        Self { u, c_n, o_n }
+        let streamed = streams_weights(c_n, o_n);
+        Self {
+            u,
+            c_n,
+            o_n,
+            streamed,
+        }
     }
 
     pub(crate) fn is_packed(&self) -> bool {
@@ -198,28 +212,6 @@ pub(crate) fn forward(
     relu: bool,
     par: Par,
 ) {
-    let streamed = streams_weights(w.c_n, w.o_n);
-    forward_as(
-        w, bias, dilation, padding, input, output, os, residual, relu, par, streamed,
-    );
-}
-
-/// [`forward`] with the packed kernel's blocking chosen by the caller (`streamed`: large phased
-/// blocks; else cache-sized ones), so tests can compare the two on small shapes.
-#[allow(clippy::too_many_arguments)]
-fn forward_as(
-    w: &WinogradWeights,
-    bias: &[f32],
-    dilation: usize,
-    padding: [usize; 2],
-    input: TensorView<'_>,
-    output: &mut [f32],
-    os: Nhwc,
-    residual: Option<&[f32]>,
-    relu: bool,
-    par: Par,
-    streamed: bool,
-) {
     let tiling = Tiling::new(os, dilation, padding);
     let tiles = tiling.count();
     let (c_n, o_n) = (w.c_n, w.o_n);
@@ -231,7 +223,7 @@ fn forward_as(
         out_len: output.len(),
     };
     let block = match &w.u {
-        TransformedWeights::Packed(packed) if !streamed => {
+        TransformedWeights::Packed(packed) if !w.streamed => {
             forward_cached(packed, &tiling, input, c_n, o_n, &epi, par);
             return;
         }
@@ -610,58 +602,33 @@ mod tests {
     /// Both blockings of the packed kernel give the same values bit for bit, and the reference's.
     #[test]
     fn streamed_blocks_equal_cached_blocks_and_the_reference() {
-        use crate::ops::{conv2d_reference, par_threads, Conv2dParams};
-        use crate::tensor::Tensor;
-        let mut seed = 0x2545_f491_u64;
-        let mut rand = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        };
+        use crate::ops::test_support::Case;
+        use crate::ops::{par_threads, Conv2dParams};
         // (C, O, H, W, dilation): tiles cut by both edges, a dilated grid, two vectors of O.
         for (c_n, o_n, h, w, d) in [(24, 32, 13, 18, 1), (16, 48, 11, 9, 2), (40, 64, 8, 21, 1)] {
             let p = Conv2dParams::new(c_n, o_n, 3).padding(d).dilation(d);
-            let oihw: Vec<f32> = (0..o_n * c_n * 9).map(|_| rand() * 0.2).collect();
-            let mut kxo = vec![0.0; 9 * c_n * o_n];
-            for o in 0..o_n {
-                for c in 0..c_n {
-                    for t in 0..9 {
-                        kxo[(t * c_n + c) * o_n + o] = oihw[(o * c_n + c) * 9 + t];
-                    }
-                }
-            }
-            let wts = WinogradWeights::from_kxo(&kxo, c_n, o_n);
+            let case = Case::new(&p, 1, h, w, 0.2, 0x2545_f491 + c_n as u64);
+            let wts = WinogradWeights::from_kxo(&case.weight_kxo, c_n, o_n);
             if !wts.is_packed() {
                 return; // no packed kernel on this CPU: there is one blocking only
             }
-            let bias: Vec<f32> = (0..o_n).map(|_| rand()).collect();
-            let is = Nhwc::new(1, h, w, c_n);
-            let input = Tensor::from_vec(is, (0..is.len()).map(|_| rand()).collect()).unwrap();
-            let os = p.output_shape(is).unwrap();
-            let residual: Vec<f32> = (0..os.len()).map(|_| rand()).collect();
-            let mut want = Tensor::zeros(os);
-            conv2d_reference(input.view(), &oihw, Some(&bias), &p, want.view_mut()).unwrap();
-            let want: Vec<f32> = want
-                .data()
-                .iter()
-                .zip(&residual)
-                .map(|(y, r)| (y + r).max(0.0))
-                .collect();
             let run = |streamed: bool, threads: usize| {
-                let mut out = vec![0.0; os.len()];
-                forward_as(
+                let wts = WinogradWeights {
+                    streamed,
+                    ..wts.clone()
+                };
+                let mut out = vec![0.0; case.output_shape.len()];
+                forward(
                     &wts,
-                    &bias,
+                    &case.bias,
                     d,
                     [d, d],
-                    input.view(),
+                    case.input.view(),
                     &mut out,
-                    os,
-                    Some(&residual),
+                    case.output_shape,
+                    Some(&case.residual),
                     true,
                     par_threads(threads),
-                    streamed,
                 );
                 out
             };
@@ -673,11 +640,8 @@ mod tests {
                     "C {c_n} O {o_n}, {threads} thread(s)"
                 );
             }
-            let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let err = cached
-                .iter()
-                .zip(&want)
-                .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+            let scale = case.want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let err = case.max_abs_err(&cached);
             assert!(
                 err <= 1e-5 * scale,
                 "C {c_n} O {o_n}: err {err}, scale {scale}"
